@@ -1,0 +1,61 @@
+# rlcourse: two commands.
+#   make lab   set everything up and open the course in JupyterLab
+#   make test  set everything up and run the whole test suite
+# Both are idempotent: the environment is rebuilt only when requirements.txt or
+# pyproject.toml change.
+
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.rlcourse-installed
+KERNEL := rlcourse
+JOBS   ?= 2
+# Jupyter refuses to run as root unless told it may (containers, CI).
+ROOT_FLAG := $(if $(filter 0,$(shell id -u)),--allow-root,)
+
+export MUJOCO_GL ?= egl
+export PYDEVD_DISABLE_FILE_VALIDATION := 1
+
+.PHONY: setup lab test lint unit notebooks exercises environment bench clean
+
+$(PY):
+	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "rlcourse needs Python >= 3.11, found " + sys.version.split()[0]'
+	$(PYTHON) -m venv $(VENV)
+
+$(STAMP): requirements.txt pyproject.toml | $(PY)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.txt
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(PY) -m ipykernel install --sys-prefix --name $(KERNEL) --display-name "Python (rlcourse)" >/dev/null
+	@touch $(STAMP)
+	@echo "rlcourse environment ready in $(VENV)"
+
+setup: $(STAMP)
+
+lab: setup
+	$(VENV)/bin/jupyter lab --notebook-dir=. --ServerApp.default_url=/lab/tree/notebooks \
+		--no-browser --ip=127.0.0.1 $(ROOT_FLAG)
+
+test: setup lint exercises unit notebooks
+
+lint: setup
+	$(VENV)/bin/ruff check rlcourse tests notebooks solutions exercises
+	$(VENV)/bin/ruff format --check rlcourse tests notebooks solutions exercises
+
+exercises: setup
+	$(VENV)/bin/rlcourse exercises check
+
+unit: setup
+	$(PY) -m pytest -n $(JOBS) tests
+
+# Every notebook of the three folders, executed cell by cell in the course kernel.
+notebooks: setup
+	$(PY) -m pytest -p no:cacheprovider -n $(JOBS) --dist loadfile --nbval-lax \
+		--nbval-kernel-name $(KERNEL) --nbval-cell-timeout 600 \
+		-o testpaths= notebooks solutions exercises
+
+environment: setup
+	$(PY) -m rlcourse.course.environment_file > environment.yml
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

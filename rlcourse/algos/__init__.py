@@ -1,0 +1,1 @@
+"""Algorithms: one module per algorithm, in the order of its pseudocode."""

@@ -1,0 +1,1 @@
+"""Shared building blocks: features, seeding, progress bars, plots, evaluation."""

@@ -1,0 +1,1 @@
+"""Environments: Gymnasium envs and small MDPs with exact solutions."""
