@@ -39,8 +39,8 @@ lab: setup
 test: setup lint exercises unit notebooks
 
 lint: setup
-	$(VENV)/bin/ruff check rlcourse tests notebooks solutions exercises
-	$(VENV)/bin/ruff format --check rlcourse tests notebooks solutions exercises
+	$(VENV)/bin/ruff check rlcourse tests notebooks solutions exercises conftest.py
+	$(VENV)/bin/ruff format --check rlcourse tests notebooks solutions exercises conftest.py
 
 exercises: setup
 	$(VENV)/bin/rlcourse exercises check

@@ -79,3 +79,303 @@ def td_lambda_update(
     v_next = 0.0 if terminated else float(w @ x_next)
     delta = r + gamma * v_next - float(w @ x)
     return w + alpha * delta * e_new, e_new
+
+
+# ---------------------------------------------------------------------------------------
+# The objective: the mean squared value error VE, weighted by the on-policy distribution mu
+# ---------------------------------------------------------------------------------------
+
+
+def value_error(w: np.ndarray, X: np.ndarray, mu: np.ndarray, v_pi: np.ndarray) -> float:
+    """VE(w) = sum_s mu(s) * (v_pi(s) - w^T x(s))^2 (S&B eq. 9.1).
+
+    Args:
+        w: weights, shape ``(d,)``.
+        X: feature matrix, one row x(s) per state, shape ``(n_states, d)``.
+        mu: state weighting (the on-policy distribution), shape ``(n_states,)``.
+        v_pi: true values, shape ``(n_states,)``.
+    """
+    return float(mu @ (v_pi - X @ w) ** 2)
+
+
+def min_value_error_weights(X: np.ndarray, mu: np.ndarray, v_pi: np.ndarray) -> np.ndarray:
+    """The minimiser of VE: the mu-weighted least-squares projection of v_pi onto span(X).
+
+    w* = (X^T D X)^{-1} X^T D v_pi with D = diag(mu). Gradient MC converges to it (its
+    target G_t is an unbiased sample of v_pi(S_t)). For state aggregation, w*_g is the
+    mu-weighted mean of v_pi over group g.
+    """
+    XtD = X.T * mu
+    return np.linalg.solve(XtD @ X, XtD @ v_pi)
+
+
+def td_fixed_point(X: np.ndarray, mu: np.ndarray, P: np.ndarray, r: np.ndarray, gamma: float) -> np.ndarray:
+    """The TD fixed point w_TD = A^{-1} b (S&B eq. 9.12), from the model.
+
+    The expected semi-gradient TD(0) update in the on-policy distribution is
+    E[delta_t x_t] = b - A w with A = X^T D (I - gamma P) X and b = X^T D r, D = diag(mu).
+    Semi-gradient TD(0) converges to where it vanishes.
+
+    Args:
+        X: feature matrix of the non-terminal states, shape ``(n_states, d)``.
+        mu: on-policy distribution, shape ``(n_states,)``.
+        P: transition matrix among non-terminal states, shape ``(n_states, n_states)``.
+        r: expected one-step reward from each state, shape ``(n_states,)``.
+        gamma: discount factor.
+    """
+    XtD = X.T * mu
+    A = XtD @ (X - gamma * P @ X)
+    b = XtD @ r
+    return np.linalg.solve(A, b)
+
+
+# ---------------------------------------------------------------------------------------
+# Episodes. Convention: an episode S_0, R_1, S_1, ..., R_T, S_T comes as
+#   xs: features, shape (..., T + 1, d), row t = x(S_t); the row of the terminal S_T is
+#       never used as a value (v(terminal) = 0);
+#   rewards: shape (..., T), entry t = R_{t+1}.
+# Leading dimensions (...) are independent runs, updated in parallel. Shorter episodes
+# are zero-padded: a zero feature row makes both its value and its update zero, so a
+# padded step changes nothing.
+# ---------------------------------------------------------------------------------------
+
+
+def _check_episode(xs: np.ndarray, rewards: np.ndarray, w: np.ndarray | None = None) -> int:
+    """Validate shapes against the episode convention; return T."""
+    if xs.ndim < 2 or rewards.shape[:-1] != xs.shape[:-2] or xs.shape[-2] != rewards.shape[-1] + 1:
+        raise ValueError(
+            f"expected xs of shape (..., T + 1, d) and rewards of shape (..., T); got "
+            f"{xs.shape} and {rewards.shape}"
+        )
+    if w is not None and w.shape != xs.shape[:-2] + xs.shape[-1:]:
+        raise ValueError(f"w must have shape {xs.shape[:-2] + xs.shape[-1:]}; got {w.shape}")
+    return rewards.shape[-1]
+
+
+def _v(w: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """v(s, w) = w^T x(s), over any leading (run) dimensions."""
+    return np.einsum("...d,...d->...", w, x)
+
+
+def sgd_update(w: np.ndarray, x: np.ndarray, U: np.ndarray | float, alpha: float) -> np.ndarray:
+    """The general SGD step towards a target U_t (S&B eq. 9.7), for a linear v.
+
+    w <- w + alpha * (U_t - v(S_t, w)) * x(S_t). With U_t = G_t this is gradient Monte
+    Carlo; with U_t = G_{t:t+n} it is n-step semi-gradient TD ("semi" when U_t depends
+    on w, since we do not differentiate through it).
+
+    Args:
+        w: weights, shape ``(..., d)``.
+        x: features of S_t, shape ``(..., d)``.
+        U: the target, shape ``(...)``.
+        alpha: step size.
+
+    Returns:
+        The new weights (a new array).
+
+    >>> sgd_update(np.array([0.0, 1.0]), np.array([1.0, 1.0]), U=3.0, alpha=0.5)
+    array([1., 2.])
+    """
+    return w + alpha * (U - _v(w, x))[..., None] * x
+
+
+def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
+    """G_t = R_{t+1} + gamma * G_{t+1} for every t, with G_T = 0; shape of ``rewards``.
+
+    >>> discounted_returns(np.array([1.0, 0.0, 2.0]), gamma=0.5)
+    array([1.5, 1. , 2. ])
+    """
+    G = np.zeros_like(rewards, dtype=np.float64)
+    acc = np.zeros(rewards.shape[:-1])
+    for t in reversed(range(rewards.shape[-1])):
+        acc = rewards[..., t] + gamma * acc
+        G[..., t] = acc
+    return G
+
+
+def gradient_mc_episode(
+    w: np.ndarray, xs: np.ndarray, rewards: np.ndarray, gamma: float, alpha: float
+) -> np.ndarray:
+    """Gradient Monte Carlo over one episode (S&B section 9.3): U_t = G_t.
+
+    The episode must be complete: the returns are known only once it has ended. The
+    updates are applied in order t = 0, ..., T-1, as in the book's pseudocode.
+
+    Args:
+        w: weights, shape ``(..., d)``.
+        xs: features of S_0..S_T, shape ``(..., T + 1, d)``.
+        rewards: R_1..R_T, shape ``(..., T)``.
+        gamma: discount factor.
+        alpha: step size.
+
+    Returns:
+        The weights after the episode.
+    """
+    T = _check_episode(xs, rewards, w)
+    G = discounted_returns(rewards, gamma)
+    for t in range(T):
+        w = sgd_update(w, xs[..., t, :], G[..., t], alpha)
+    return w
+
+
+def semi_gradient_td_episode(
+    w: np.ndarray, xs: np.ndarray, rewards: np.ndarray, gamma: float, alpha: float
+) -> np.ndarray:
+    """Semi-gradient TD(0) over one episode (S&B section 9.3), one run (``w`` of shape (d,)).
+
+    Applies :func:`semi_gradient_td_update` at every step; for many runs in parallel use
+    :func:`n_step_td_episode` with ``n=1``, which is the same algorithm.
+    """
+    T = _check_episode(xs, rewards, w)
+    if w.ndim != 1:
+        raise ValueError(f"w must be 1-D (one run); got shape {w.shape}")
+    for t in range(T):
+        w = semi_gradient_td_update(w, xs[t], rewards[t], xs[t + 1], gamma, alpha, terminated=t == T - 1)
+    return w
+
+
+def n_step_return(rewards: np.ndarray, v_next: np.ndarray | float, gamma: float) -> np.ndarray | float:
+    """The n-step return G_{t:t+n} (S&B eq. 7.1 / 9.16), n = ``rewards.shape[-1]``.
+
+    G_{t:t+n} = R_{t+1} + gamma R_{t+2} + ... + gamma^{n-1} R_{t+n} + gamma^n v(S_{t+n}).
+
+    Args:
+        rewards: R_{t+1}..R_{t+n}, shape ``(..., n)``.
+        v_next: the bootstrap value v(S_{t+n}, w), shape ``(...)``; pass 0 when the
+            episode ends before t + n (then G_{t:t+n} = G_t).
+        gamma: discount factor.
+
+    >>> n_step_return(np.array([1.0, 2.0]), v_next=4.0, gamma=0.5)
+    np.float64(3.0)
+    """
+    n = rewards.shape[-1]
+    return rewards @ gamma ** np.arange(n) + gamma**n * v_next
+
+
+def n_step_td_episode(
+    w: np.ndarray, xs: np.ndarray, rewards: np.ndarray, n: int, gamma: float, alpha: float
+) -> np.ndarray:
+    """n-step semi-gradient TD over one episode (S&B section 9.4): U_tau = G_{tau:tau+n}.
+
+    The book updates S_tau at time tau + n - 1, once R_{tau+n} and S_{tau+n} are seen,
+    with the weights of that moment. Nothing else changes w in between, so applying
+    the updates in order tau = 0, 1, ..., T-1 over the recorded episode is the same
+    algorithm. n = 1 is semi-gradient TD(0); n >= T is gradient Monte Carlo.
+
+    Args:
+        w: weights, shape ``(..., d)``.
+        xs: features of S_0..S_T, shape ``(..., T + 1, d)``.
+        rewards: R_1..R_T, shape ``(..., T)``.
+        n: number of steps before bootstrapping, >= 1.
+        gamma: discount factor.
+        alpha: step size.
+
+    Returns:
+        The weights after the episode.
+    """
+    T = _check_episode(xs, rewards, w)
+    if n < 1:
+        raise ValueError(f"n must be >= 1; got {n}")
+    for tau in range(T):
+        # v(S_T) = 0: bootstrap only while tau + n is inside the episode.
+        v_next = _v(w, xs[..., tau + n, :]) if tau + n < T else 0.0
+        G = n_step_return(rewards[..., tau : tau + n], v_next, gamma)
+        w = sgd_update(w, xs[..., tau, :], G, alpha)
+    return w
+
+
+def lambda_returns(
+    w: np.ndarray, xs: np.ndarray, rewards: np.ndarray, gamma: float, lam: float
+) -> np.ndarray:
+    """The lambda-returns G^lambda_t, t = 0..T-1, of one episode with fixed weights w.
+
+    G^lambda_t = (1 - lam) * sum_{n=1}^{T-t-1} lam^{n-1} G_{t:t+n} + lam^{T-t-1} G_t
+    (S&B eq. 12.3): a weighted average of all n-step returns, with what is left of the
+    weight after the end of the episode given to the full return G_t. Computed from that
+    definition (O(T^2)), one run (``w`` of shape (d,)).
+
+    Args:
+        w: weights, shape ``(d,)``, used for every bootstrap value.
+        xs: features of S_0..S_T, shape ``(T + 1, d)``.
+        rewards: R_1..R_T, shape ``(T,)``.
+        gamma: discount factor.
+        lam: lambda in [0, 1]; 0 gives the TD(0) targets, 1 the Monte Carlo returns.
+    """
+    T = _check_episode(xs, rewards, w)
+    if w.ndim != 1:
+        raise ValueError(f"w must be 1-D (one run); got shape {w.shape}")
+    v = xs[:T] @ w  # v(S_0..S_{T-1}); v(S_T) = 0
+    G_lam = np.zeros(T)
+    for t in range(T):
+        for n in range(1, T - t):
+            G_lam[t] += (1 - lam) * lam ** (n - 1) * n_step_return(rewards[t : t + n], v[t + n], gamma)
+        G_lam[t] += lam ** (T - t - 1) * n_step_return(rewards[t:], 0.0, gamma)
+    return G_lam
+
+
+def offline_lambda_return_episode(
+    w: np.ndarray, xs: np.ndarray, rewards: np.ndarray, gamma: float, lam: float, alpha: float
+) -> np.ndarray:
+    """The offline lambda-return algorithm (forward view), increments summed at episode end.
+
+    w <- w + alpha * sum_t (G^lambda_t - v(S_t, w)) x(S_t), every term with the weights
+    of the start of the episode. (S&B section 12.1 applies the terms one after another;
+    with all of them at the episode-start weights, the sum is exactly what offline
+    backward-view TD(lambda) adds up: Sutton 1988; S&B 1st ed., section 7.4.)
+    """
+    G_lam = lambda_returns(w, xs, rewards, gamma, lam)
+    T = rewards.shape[-1]
+    return w + alpha * (G_lam - xs[:T] @ w) @ xs[:T]
+
+
+def offline_td_lambda_episode(
+    w: np.ndarray, xs: np.ndarray, rewards: np.ndarray, gamma: float, lam: float, alpha: float
+) -> np.ndarray:
+    """Offline backward-view TD(lambda) with accumulating traces, one run.
+
+    Runs :func:`td_lambda_update` along the episode with the weights held at their
+    start-of-episode value, sums its increments alpha * delta_t * E_t, and applies the
+    sum at the end. Equal to :func:`offline_lambda_return_episode` up to rounding.
+    """
+    T = _check_episode(xs, rewards, w)
+    if w.ndim != 1:
+        raise ValueError(f"w must be 1-D (one run); got shape {w.shape}")
+    e = np.zeros_like(w)
+    dw = np.zeros_like(w)
+    for t in range(T):
+        w_t, e = td_lambda_update(
+            w, e, xs[t], rewards[t], xs[t + 1], gamma, lam, alpha, terminated=t == T - 1
+        )
+        dw += w_t - w  # = alpha * delta_t * E_t; w itself stays fixed until the end
+    return w + dw
+
+
+def lstd(xs: np.ndarray, rewards: np.ndarray, gamma: float, epsilon: float = 1e-3) -> np.ndarray:
+    """Least-squares TD (S&B section 9.8): solve for the TD fixed point from data.
+
+    A_hat = eps I + sum_t x_t (x_t - gamma x_{t+1})^T, b_hat = sum_t R_{t+1} x_t, and
+    w = A_hat^{-1} b_hat, with x_{t+1} = 0 when S_{t+1} is terminal. The book keeps
+    A_hat^{-1} up to date step by step (Sherman-Morrison, O(d^2) per step); solving
+    once at the end gives the same weights for the same data.
+
+    Args:
+        xs: features, shape ``(..., T + 1, d)``: one episode, or a zero-padded batch of
+            episodes whose data are pooled.
+        rewards: rewards, shape ``(..., T)``.
+        gamma: discount factor.
+        epsilon: the small multiple of the identity that A_hat starts from.
+
+    Returns:
+        The weights, shape ``(d,)``.
+    """
+    _check_episode(xs, rewards)
+    d = xs.shape[-1]
+    x = xs[..., :-1, :].reshape(-1, d)
+    x_next = xs[..., 1:, :].copy()
+    x_next[..., -1, :] = 0.0  # S_T is terminal
+    x_next = x_next.reshape(-1, d)
+    # Padded steps (x = 0) add nothing to A_hat or b_hat. In a padded batch the step
+    # into the terminal state already has x_next = 0 (the padding).
+    A = epsilon * np.eye(d) + x.T @ (x - gamma * x_next)
+    b = x.T @ rewards.reshape(-1)
+    return np.linalg.solve(A, b)

@@ -94,3 +94,146 @@ class TileCoder:
         x = np.zeros(self.n_features)
         x[self.indices(state)] = 1.0
         return x
+
+
+def _unit_box(state: Sequence[float] | np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Map ``state`` (shape ``(..., d)``) from the box ``[low, high]`` onto ``[0, 1]^d``."""
+    state = np.asarray(state, dtype=np.float64)
+    if state.ndim == 0:
+        state = state[None]
+    if state.shape[-1] != low.shape[0]:
+        raise ValueError(f"state must end in dimension {low.shape[0]}; got shape {state.shape}")
+    return (np.clip(state, low, high) - low) / (high - low)
+
+
+def _check_box(low: tuple[float, ...], high: tuple[float, ...]) -> None:
+    if len(low) != len(high) or len(low) == 0:
+        raise ValueError(f"low and high must have the same, non-zero length; got {low}, {high}")
+    if any(h <= l for l, h in zip(low, high, strict=True)):
+        raise ValueError(f"each high must exceed its low; got low={low}, high={high}")
+
+
+def _exponents(order: int, d: int) -> np.ndarray:
+    """All integer vectors c in {0, ..., order}^d, shape ``((order + 1) ** d, d)``.
+
+    Row-major order, so for d = 1 the rows are 0, 1, ..., order.
+    """
+    if order < 0:
+        raise ValueError(f"order must be >= 0; got {order}")
+    grids = np.meshgrid(*([np.arange(order + 1)] * d), indexing="ij")
+    return np.stack([g.ravel() for g in grids], axis=1)
+
+
+@dataclass(frozen=True)
+class StateAggregation:
+    """State aggregation (S&B section 9.3): states 1..n_states in ``n_groups`` equal groups.
+
+    Each group is one feature; x(s) is the one-hot vector of the group of s, so
+    v(s, w) = w[group(s)] and all states of a group share one value.
+
+    Attributes:
+        n_states: number of states, numbered 1..n_states (as in the 1000-state random walk).
+        n_groups: number of groups; must divide ``n_states``.
+
+    >>> StateAggregation(n_states=1000, n_groups=10).group(np.array([1, 100, 101, 1000]))
+    array([0, 0, 1, 9])
+    """
+
+    n_states: int
+    n_groups: int
+
+    def __post_init__(self) -> None:
+        if self.n_groups <= 0 or self.n_states % self.n_groups != 0:
+            raise ValueError(
+                f"n_groups must be a positive divisor of n_states; got {self.n_groups}, {self.n_states}"
+            )
+
+    @property
+    def n_features(self) -> int:
+        """One feature per group."""
+        return self.n_groups
+
+    def group(self, s: int | np.ndarray) -> np.ndarray:
+        """The 0-indexed group of state(s) ``s`` in 1..n_states."""
+        s = np.asarray(s)
+        if np.any((s < 1) | (s > self.n_states)):
+            raise ValueError(f"states must lie in 1..{self.n_states}; got {s}")
+        return (s - 1) // (self.n_states // self.n_groups)
+
+    def features(self, s: int | np.ndarray) -> np.ndarray:
+        """x(s): one-hot group vectors, shape ``(..., n_groups)`` for ``s`` of shape ``(...)``."""
+        return np.eye(self.n_groups)[self.group(s)]
+
+
+@dataclass(frozen=True)
+class PolynomialBasis:
+    """Polynomial features (S&B section 9.5.1): x_i(s) = prod_j u_j ** c_{i,j}.
+
+    u is the state mapped onto the unit box [0, 1]^d, and c_i runs over all exponent
+    vectors in {0, ..., order}^d, so there are (order + 1)^d features (the first is the
+    constant 1). Rescaling to [0, 1] keeps the high powers from over- or underflowing.
+
+    Attributes:
+        low: lower corner of the state box, shape ``(d,)``.
+        high: upper corner of the state box, shape ``(d,)``.
+        order: the largest exponent n of any one state variable.
+
+    >>> PolynomialBasis(low=(0.0,), high=(2.0,), order=2).features([1.0])
+    array([1.  , 0.5 , 0.25])
+    """
+
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+    order: int
+
+    def __post_init__(self) -> None:
+        _check_box(self.low, self.high)
+        _exponents(self.order, 1)
+
+    @property
+    def n_features(self) -> int:
+        """(order + 1) ** d features."""
+        return (self.order + 1) ** len(self.low)
+
+    def features(self, s: Sequence[float] | np.ndarray) -> np.ndarray:
+        """x(s), shape ``(..., n_features)`` for ``s`` of shape ``(..., d)``."""
+        u = _unit_box(s, np.asarray(self.low), np.asarray(self.high))
+        c = _exponents(self.order, len(self.low))
+        return np.prod(u[..., None, :] ** c, axis=-1)
+
+
+@dataclass(frozen=True)
+class FourierBasis:
+    """Fourier cosine features (S&B section 9.5.2): x_i(s) = cos(pi * c_i^T u).
+
+    u is the state mapped onto the unit box [0, 1]^d, and c_i runs over all integer
+    vectors in {0, ..., order}^d: (order + 1)^d features, the first the constant 1.
+    S&B recommend a step size alpha_i = alpha / ||c_i|| for feature i (alpha for c_i = 0).
+
+    Attributes:
+        low: lower corner of the state box, shape ``(d,)``.
+        high: upper corner of the state box, shape ``(d,)``.
+        order: the largest frequency n in any one dimension.
+
+    >>> FourierBasis(low=(0.0,), high=(1.0,), order=2).features([0.5]).round(12)
+    array([ 1.,  0., -1.])
+    """
+
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+    order: int
+
+    def __post_init__(self) -> None:
+        _check_box(self.low, self.high)
+        _exponents(self.order, 1)
+
+    @property
+    def n_features(self) -> int:
+        """(order + 1) ** d features."""
+        return (self.order + 1) ** len(self.low)
+
+    def features(self, s: Sequence[float] | np.ndarray) -> np.ndarray:
+        """x(s), shape ``(..., n_features)`` for ``s`` of shape ``(..., d)``."""
+        u = _unit_box(s, np.asarray(self.low), np.asarray(self.high))
+        c = _exponents(self.order, len(self.low))
+        return np.cos(np.pi * u @ c.T)

@@ -1,0 +1,234 @@
+"""The exercise registry: what each exercise asks for, what it is worth, and its cases.
+
+An exercise is graded by *what the student's function returns*, case by case. A case is
+plain data (keyword arguments); the expected value is always computed by the reference
+implementation, outside the student's code. That makes the same cases serve the
+in-notebook :func:`~rlcourse.course.check.check` and the batch grader, which calls the
+student's function in another process and compares in its own.
+"""
+
+from __future__ import annotations
+
+import copy
+import inspect
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rlcourse.course.values import Tolerance, describe, mismatch
+
+_PACKAGE_DIR = str(Path(__file__).resolve().parents[1])
+
+
+@dataclass(frozen=True)
+class Case:
+    """One call of the student's function.
+
+    Attributes:
+        name: what the case tests, in a few words ("terminal transition: no bootstrap").
+        inputs: the keyword arguments, in the order of the function's parameters. Plain
+            data only: numbers, strings, bools, numpy arrays, and lists/tuples/dicts of them.
+        hint: what to look at when this case fails.
+    """
+
+    name: str
+    inputs: dict[str, Any]
+    hint: str = ""
+
+
+def call_with_inputs(fn: Callable[..., Any], inputs: dict[str, Any]) -> Any:
+    """Run a case: call ``fn`` with the case's inputs as positional arguments.
+
+    Positional, so that a student who renamed a parameter is still graded on behaviour.
+    """
+    return fn(*inputs.values())
+
+
+@dataclass(frozen=True)
+class Exercise:
+    """An exercise of a lecture.
+
+    Attributes:
+        id: ``"lNN.function_name"``, e.g. ``"l01.semi_gradient_td_update"``.
+        points: what the exercise is worth; each case is worth an equal share.
+        reference: the course's implementation, against which answers are compared.
+        cases: the public cases, shown by the in-notebook check.
+        hidden_cases: draws more cases from a random generator; the grader adds these,
+            drawn with the instructor's seed, to the public ones.
+        tolerance: how returned values are compared.
+        run: how a case calls a function (the default calls it with the case's inputs);
+            an exercise on a class, say, runs a sequence of operations on it instead.
+    """
+
+    id: str
+    points: float
+    reference: Callable[..., Any]
+    cases: tuple[Case, ...]
+    hidden_cases: Callable[[np.random.Generator], list[Case]] | None = None
+    tolerance: Tolerance = field(default_factory=Tolerance)
+    run: Callable[[Callable[..., Any], dict[str, Any]], Any] = call_with_inputs
+
+    @property
+    def lecture(self) -> str:
+        """The two-digit lecture number, e.g. ``"01"``."""
+        return self.id.split(".")[0][1:]
+
+    @property
+    def function(self) -> str:
+        """The name of the function (or class) the student writes."""
+        return self.id.split(".", 1)[1]
+
+    def grading_cases(self, seed: int, n_hidden: int = 4) -> list[Case]:
+        """The public cases plus ``n_hidden`` more drawn with ``seed``."""
+        cases = list(self.cases)
+        if self.hidden_cases is not None:
+            rng = np.random.default_rng([seed, _stable_hash(self.id)])
+            drawn = self.hidden_cases(rng)[:n_hidden]
+            cases += [Case(f"hidden {i + 1}: {c.name}", c.inputs, c.hint) for i, c in enumerate(drawn)]
+        return cases
+
+    def expected(self, case: Case) -> Any:
+        """The reference's value for ``case`` (on a copy of the inputs)."""
+        return self.run(self.reference, copy.deepcopy(case.inputs))
+
+
+def _stable_hash(text: str) -> int:
+    return int.from_bytes(text.encode(), "little") % (2**63)
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    """The outcome of one case.
+
+    ``status`` is ``"passed"``, ``"failed"`` (a wrong value), ``"error"`` (the student's
+    code raised) or ``"not run"`` (e.g. a time limit, or the function is missing).
+    """
+
+    case: Case
+    status: str
+    reason: str = ""
+    expected: str = ""
+    got: str = ""
+
+    @property
+    def passed(self) -> bool:
+        return self.status == "passed"
+
+    def inputs_text(self) -> str:
+        return ", ".join(f"{k}={describe(v)}" for k, v in self.case.inputs.items())
+
+
+@dataclass(frozen=True)
+class ExerciseResult:
+    """The outcome of all cases of one exercise, and the points they earn."""
+
+    exercise: Exercise
+    results: tuple[CaseResult, ...]
+    note: str = ""
+
+    @property
+    def n_passed(self) -> int:
+        return sum(r.passed for r in self.results)
+
+    @property
+    def score(self) -> float:
+        if not self.results:
+            return 0.0
+        return round(self.exercise.points * self.n_passed / len(self.results), 6)
+
+    def report(self, markdown: bool = False) -> str:
+        """A short report: a line per case, and for each failure its details and hint."""
+        ex = self.exercise
+        head = (
+            f"{ex.id}: {self.n_passed}/{len(self.results)} cases passed ({self.score:g}/{ex.points:g} points)"
+        )
+        lines = [f"### {head}" if markdown else head]
+        if self.note:
+            lines.append(self.note)
+        bullet = "- " if markdown else "  "
+        for r in self.results:
+            mark = "PASS" if r.passed else r.status.upper()
+            lines.append(f"{bullet}[{mark}] {r.case.name}")
+            if r.passed:
+                continue
+            detail = "    " if not markdown else "    - "
+            lines.append(f"{detail}inputs: {r.inputs_text()}")
+            if r.reason:
+                lines.append(f"{detail}problem: {r.reason}")
+            if r.expected:
+                lines.append(f"{detail}expected: {r.expected}")
+            if r.got:
+                lines.append(f"{detail}got: {r.got}")
+            if r.case.hint:
+                lines.append(f"{detail}hint: {r.case.hint}")
+        return "\n".join(lines)
+
+
+def judge(exercise: Exercise, case: Case, expected: Any, got: Any) -> CaseResult:
+    """Compare a value the student's function returned with the reference's."""
+    reason = mismatch(expected, got, exercise.tolerance)
+    if reason is None:
+        return CaseResult(case, "passed")
+    return CaseResult(case, "failed", reason, describe(expected), describe(got))
+
+
+def student_error(exc: BaseException) -> str:
+    """Describe an exception raised by a student's code, pointing at their line.
+
+    Frames of the course's own code are left out; the last remaining frame in the
+    student's code is the line shown.
+    """
+    frames = [f for f in traceback.extract_tb(exc.__traceback__) if not f.filename.startswith(_PACKAGE_DIR)]
+    text = f"{type(exc).__name__}: {exc}"
+    if isinstance(exc, NotImplementedError):
+        return f"not implemented yet ({text})"
+    student = [f for f in frames if "site-packages" not in f.filename and "/lib/python" not in f.filename]
+    if student:
+        f = student[-1]
+        where = f"line {f.lineno} of {_cell_or_file(f.filename)}, in {f.name}"
+        text += f"\n        at {where}: {(f.line or '').strip()}"
+    return text
+
+
+def _cell_or_file(filename: str) -> str:
+    if "ipykernel" in filename or filename.startswith("<"):
+        return "your cell"
+    return Path(filename).name
+
+
+def run_in_process(exercise: Exercise, fn: Callable[..., Any], cases: list[Case]) -> ExerciseResult:
+    """Run ``cases`` on ``fn`` in this process (the in-notebook check)."""
+    note = signature_problem(exercise, fn)
+    results = []
+    for case in cases:
+        expected = exercise.expected(case)
+        try:
+            got = exercise.run(fn, copy.deepcopy(case.inputs))
+        except Exception as exc:  # the student's error is reported, not raised
+            results.append(CaseResult(case, "error", student_error(exc)))
+            continue
+        results.append(judge(exercise, case, expected, got))
+    return ExerciseResult(exercise, tuple(results), note)
+
+
+def signature_problem(exercise: Exercise, fn: Any) -> str:
+    """A note when ``fn`` cannot take the exercise's arguments; empty when it can."""
+    if exercise.run is not call_with_inputs:
+        return ""
+    try:
+        theirs = inspect.signature(fn)
+        ours = list(inspect.signature(exercise.reference).parameters)
+    except (TypeError, ValueError):
+        return ""
+    try:
+        theirs.bind(*ours)
+    except TypeError:
+        return (
+            f"Note: `{exercise.function}` takes ({', '.join(theirs.parameters)}) but is called with "
+            f"({', '.join(ours)}). Keep the signature the exercise gives."
+        )
+    return ""
