@@ -134,9 +134,11 @@ def td_fixed_point(X: np.ndarray, mu: np.ndarray, P: np.ndarray, r: np.ndarray, 
 #   xs: features, shape (..., T + 1, d), row t = x(S_t); the row of the terminal S_T is
 #       never used as a value (v(terminal) = 0);
 #   rewards: shape (..., T), entry t = R_{t+1}.
-# Leading dimensions (...) are independent runs, updated in parallel. Shorter episodes
-# are zero-padded: a zero feature row makes both its value and its update zero, so a
-# padded step changes nothing.
+# Leading dimensions (...) are independent runs, updated in parallel; w may carry more
+# leading dimensions than the episodes (e.g. one row per step size, all on the same
+# episodes), as long as they broadcast, and alpha may then be an array broadcastable to
+# w's leading dimensions plus a trailing 1. Shorter episodes are zero-padded: a zero
+# feature row makes both its value and its update zero, so a padded step changes nothing.
 # ---------------------------------------------------------------------------------------
 
 
@@ -147,17 +149,26 @@ def _check_episode(xs: np.ndarray, rewards: np.ndarray, w: np.ndarray | None = N
             f"expected xs of shape (..., T + 1, d) and rewards of shape (..., T); got "
             f"{xs.shape} and {rewards.shape}"
         )
-    if w is not None and w.shape != xs.shape[:-2] + xs.shape[-1:]:
-        raise ValueError(f"w must have shape {xs.shape[:-2] + xs.shape[-1:]}; got {w.shape}")
+    if w is not None:
+        try:
+            np.broadcast_shapes(w.shape[:-1], xs.shape[:-2])
+            ok = w.shape[-1:] == xs.shape[-1:]
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ValueError(
+                f"w of shape {w.shape} does not fit episodes of shape {xs.shape}: need "
+                f"w.shape[-1] == d and leading dimensions that broadcast"
+            )
     return rewards.shape[-1]
 
 
 def _v(w: np.ndarray, x: np.ndarray) -> np.ndarray:
     """v(s, w) = w^T x(s), over any leading (run) dimensions."""
-    return np.einsum("...d,...d->...", w, x)
+    return np.vecdot(w, x)
 
 
-def sgd_update(w: np.ndarray, x: np.ndarray, U: np.ndarray | float, alpha: float) -> np.ndarray:
+def sgd_update(w: np.ndarray, x: np.ndarray, U: np.ndarray | float, alpha: float | np.ndarray) -> np.ndarray:
     """The general SGD step towards a target U_t (S&B eq. 9.7), for a linear v.
 
     w <- w + alpha * (U_t - v(S_t, w)) * x(S_t). With U_t = G_t this is gradient Monte
@@ -194,7 +205,7 @@ def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
 
 
 def gradient_mc_episode(
-    w: np.ndarray, xs: np.ndarray, rewards: np.ndarray, gamma: float, alpha: float
+    w: np.ndarray, xs: np.ndarray, rewards: np.ndarray, gamma: float, alpha: float | np.ndarray
 ) -> np.ndarray:
     """Gradient Monte Carlo over one episode (S&B section 9.3): U_t = G_t.
 
@@ -253,7 +264,7 @@ def n_step_return(rewards: np.ndarray, v_next: np.ndarray | float, gamma: float)
 
 
 def n_step_td_episode(
-    w: np.ndarray, xs: np.ndarray, rewards: np.ndarray, n: int, gamma: float, alpha: float
+    w: np.ndarray, xs: np.ndarray, rewards: np.ndarray, n: int, gamma: float, alpha: float | np.ndarray
 ) -> np.ndarray:
     """n-step semi-gradient TD over one episode (S&B section 9.4): U_tau = G_{tau:tau+n}.
 
@@ -350,32 +361,29 @@ def offline_td_lambda_episode(
     return w + dw
 
 
-def lstd(xs: np.ndarray, rewards: np.ndarray, gamma: float, epsilon: float = 1e-3) -> np.ndarray:
-    """Least-squares TD (S&B section 9.8): solve for the TD fixed point from data.
+def lstd(x: np.ndarray, r: np.ndarray, x_next: np.ndarray, gamma: float, epsilon: float = 1e-3) -> np.ndarray:
+    """Least-squares TD (S&B section 9.8): estimate the TD fixed point from transitions.
 
     A_hat = eps I + sum_t x_t (x_t - gamma x_{t+1})^T, b_hat = sum_t R_{t+1} x_t, and
-    w = A_hat^{-1} b_hat, with x_{t+1} = 0 when S_{t+1} is terminal. The book keeps
-    A_hat^{-1} up to date step by step (Sherman-Morrison, O(d^2) per step); solving
-    once at the end gives the same weights for the same data.
+    w = A_hat^{-1} b_hat. The book keeps A_hat^{-1} up to date step by step
+    (Sherman-Morrison, O(d^2) per step); solving once at the end gives the same weights
+    from the same data.
 
     Args:
-        xs: features, shape ``(..., T + 1, d)``: one episode, or a zero-padded batch of
-            episodes whose data are pooled.
-        rewards: rewards, shape ``(..., T)``.
+        x: features of S_t, one transition per row, shape ``(N, d)``.
+        r: rewards R_{t+1}, shape ``(N,)``.
+        x_next: features of S_{t+1}, shape ``(N, d)``; zeros where S_{t+1} is terminal.
         gamma: discount factor.
         epsilon: the small multiple of the identity that A_hat starts from.
 
     Returns:
         The weights, shape ``(d,)``.
     """
-    _check_episode(xs, rewards)
-    d = xs.shape[-1]
-    x = xs[..., :-1, :].reshape(-1, d)
-    x_next = xs[..., 1:, :].copy()
-    x_next[..., -1, :] = 0.0  # S_T is terminal
-    x_next = x_next.reshape(-1, d)
-    # Padded steps (x = 0) add nothing to A_hat or b_hat. In a padded batch the step
-    # into the terminal state already has x_next = 0 (the padding).
-    A = epsilon * np.eye(d) + x.T @ (x - gamma * x_next)
-    b = x.T @ rewards.reshape(-1)
+    if not (x.ndim == 2 and x.shape == x_next.shape and r.shape == x.shape[:1]):
+        raise ValueError(
+            f"expected x and x_next of shape (N, d) and r of shape (N,); got {x.shape}, "
+            f"{x_next.shape}, {r.shape}"
+        )
+    A = epsilon * np.eye(x.shape[1]) + x.T @ (x - gamma * x_next)
+    b = x.T @ r
     return np.linalg.solve(A, b)

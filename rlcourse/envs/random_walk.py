@@ -18,6 +18,7 @@ and the on-policy distribution mu (:func:`on_policy_distribution`) by linear sol
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any
 
 import gymnasium as gym
@@ -211,3 +212,23 @@ def on_policy_distribution(n_states: int = N_STATES) -> np.ndarray:
     h[START_STATE - 1] = 1.0
     eta = np.linalg.solve(np.eye(n_states) - P.T, h)
     return eta / eta.sum()
+
+
+def episode_batches(
+    rng: np.random.Generator, n_runs: int, n_episodes: int, chunk: int = 1000
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Yield episode k of each of ``n_runs`` independent runs, for k = 0..n_episodes-1.
+
+    Each item is ``(states, rewards)`` as from :func:`sample_episodes` with
+    ``n_episodes=n_runs`` (row i belongs to run i), trimmed to the longest of the
+    ``n_runs`` episodes. Episodes are simulated ``chunk`` per run at a time, which is much
+    faster than simulating each batch on its own.
+    """
+    for start in range(0, n_episodes, chunk):
+        k = min(chunk, n_episodes - start)
+        states, rewards = sample_episodes(rng, k * n_runs)
+        lengths = (states != TERMINAL).sum(axis=1).reshape(k, n_runs)
+        for j in range(k):
+            T = lengths[j].max()
+            rows = slice(j * n_runs, (j + 1) * n_runs)
+            yield states[rows, : T + 1], rewards[rows, :T]

@@ -1,0 +1,38 @@
+"""Progress bars that work in Jupyter and in a terminal, and can be switched off.
+
+Set the environment variable ``RLCOURSE_NO_PROGRESS=1`` to turn them off (CI does, so
+that executed notebooks do not fill with bar updates).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Iterable, Iterator
+from typing import Any, TypeVar
+
+from tqdm import TqdmWarning
+
+with warnings.catch_warnings():
+    # Without ipywidgets, tqdm.auto warns and falls back to the text bar, which renders
+    # fine in Jupyter too; the warning would only clutter every notebook.
+    warnings.simplefilter("ignore", TqdmWarning)
+    from tqdm.auto import tqdm
+
+T = TypeVar("T")
+
+
+def progress_disabled() -> bool:
+    """Whether ``RLCOURSE_NO_PROGRESS=1`` is set."""
+    return os.environ.get("RLCOURSE_NO_PROGRESS", "0") == "1"
+
+
+def progress(iterable: Iterable[T], **kw: Any) -> Iterator[T]:
+    """Wrap ``iterable`` in a tqdm progress bar (``kw`` go to tqdm, e.g. ``desc``, ``total``).
+
+    >>> list(progress(range(3), disable=True))
+    [0, 1, 2]
+    """
+    kw.setdefault("disable", progress_disabled())
+    kw.setdefault("leave", True)
+    return iter(tqdm(iterable, **kw))
