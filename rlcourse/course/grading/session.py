@@ -1,0 +1,272 @@
+"""One submission's worker process, seen from the grader: start it, run its cells, send
+it cases, and survive whatever it does (hang, exit, crash, eat memory, flood output).
+
+When the worker dies or overruns during a cell, that cell is skipped and a new worker
+runs the notebook again, so the other exercises are still graded. When it dies during a
+call, that case fails with the reason and a new worker takes the next case.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import psutil
+
+from rlcourse.course.grading.worker import MAX_MESSAGE
+
+
+@dataclass(frozen=True)
+class Limits:
+    """The limits a submission runs under.
+
+    Attributes:
+        notebook_s: wall-clock seconds for executing all of the notebook's cells.
+        call_s: wall-clock seconds for one call of a graded function.
+        memory_mb: memory of the worker process (address space and resident size).
+        output_kb: what the submission may print; the rest is dropped.
+        max_restarts: how often a worker may be replaced after dying or overrunning.
+    """
+
+    notebook_s: float = 300.0
+    call_s: float = 10.0
+    memory_mb: int = 4096
+    output_kb: int = 256
+    max_restarts: int = 6
+
+
+class WorkerGone(Exception):
+    """The worker ended or was stopped; ``reason`` says why, in words for the student."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+@dataclass
+class Session:
+    """The worker of one submission, restarted as needed."""
+
+    cells: list[str]
+    limits: Limits
+    notes: list[str] = field(default_factory=list)
+    skip: set[int] = field(default_factory=set)
+    functions: list[str] = field(default_factory=list)
+    restarts: int = 0
+    _proc: subprocess.Popen | None = None
+    _cmd: int = -1
+    _events: int = -1
+    _buffer: bytes = b""
+    _scratch: str = ""
+    _given_up: str = ""
+
+    # -- process management -------------------------------------------------------
+    def _spawn(self) -> None:
+        self._scratch = tempfile.mkdtemp(prefix="rlcourse-grade-")
+        cmd_r, cmd_w = os.pipe()
+        evt_r, evt_w = os.pipe()
+        env = {
+            "PATH": os.environ.get("PATH", "/usr/bin:/bin"),
+            "HOME": self._scratch,
+            "TMPDIR": self._scratch,
+            "MPLBACKEND": "Agg",
+            "OMP_NUM_THREADS": "1",
+            "MKL_NUM_THREADS": "1",
+            "PYTHONHASHSEED": "0",
+            "RLCOURSE_NO_PROGRESS": "1",
+            "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+        }
+        log = open(os.path.join(self._scratch, "process-output.log"), "wb")  # noqa: SIM115
+        self._proc = subprocess.Popen(
+            [sys.executable, "-I", "-m", "rlcourse.course.grading.worker", str(cmd_r), str(evt_w)],
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=log,
+            cwd=self._scratch,
+            env=env,
+            pass_fds=(cmd_r, evt_w),
+            start_new_session=True,  # its own process group, so that children die with it
+        )
+        log.close()
+        os.close(cmd_r)
+        os.close(evt_w)
+        self._cmd, self._events, self._buffer = cmd_w, evt_r, b""
+
+    def _kill(self) -> None:
+        if self._proc is not None:
+            try:
+                os.killpg(self._proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+            self._proc.wait()
+            self._proc = None
+        for fd in (self._cmd, self._events):
+            if fd >= 0:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._cmd = self._events = -1
+        if self._scratch:
+            shutil.rmtree(self._scratch, ignore_errors=True)
+            self._scratch = ""
+
+    def close(self) -> None:
+        if self._proc is not None and self._proc.poll() is None:
+            try:
+                self._send({"stop": True})
+                self._proc.wait(timeout=2)
+            except (WorkerGone, subprocess.TimeoutExpired):
+                pass
+        self._kill()
+
+    def _send(self, message: dict[str, Any]) -> None:
+        data = (json.dumps(message) + "\n").encode()
+        try:
+            while data:
+                _, ready, _ = select.select([], [self._cmd], [], 5.0)
+                if not ready:
+                    raise WorkerGone("the submission's process stopped reading (it hung)")
+                data = data[os.write(self._cmd, data[:65536]) :]
+        except (BrokenPipeError, OSError) as exc:
+            raise WorkerGone(self._death_reason()) from exc
+
+    def _receive(self, deadline: float, overrun: str) -> dict[str, Any]:
+        """The next event, or :class:`WorkerGone` (after killing the worker)."""
+        limit = self.limits.memory_mb * 1024 * 1024
+        while b"\n" not in self._buffer:
+            now = time.monotonic()
+            if now >= deadline:
+                self._kill()
+                raise WorkerGone(overrun)
+            ready, _, _ = select.select([self._events], [], [], min(0.1, deadline - now))
+            if self._too_big(limit):
+                self._kill()
+                raise WorkerGone(f"it used more than the memory limit of {self.limits.memory_mb} MB")
+            if not ready:
+                continue
+            chunk = os.read(self._events, 1 << 20)
+            if not chunk:
+                reason = self._death_reason()
+                self._kill()
+                raise WorkerGone(reason)
+            self._buffer += chunk
+            if len(self._buffer) > MAX_MESSAGE + 65536 and b"\n" not in self._buffer:
+                self._kill()
+                raise WorkerGone("it sent more data than a graded value may have")
+        line, self._buffer = self._buffer.split(b"\n", 1)
+        try:
+            return json.loads(line)
+        except json.JSONDecodeError as exc:
+            self._kill()
+            raise WorkerGone("it wrote garbage on the grading channel") from exc
+
+    def _too_big(self, limit: int) -> bool:
+        try:
+            proc = psutil.Process(self._proc.pid)
+            rss = proc.memory_info().rss + sum(c.memory_info().rss for c in proc.children(recursive=True))
+        except (psutil.NoSuchProcess, psutil.AccessDenied, AttributeError):
+            return False
+        return rss > limit
+
+    def _death_reason(self) -> str:
+        if self._proc is None:
+            return "the submission's process was stopped"
+        try:
+            code = self._proc.wait(timeout=2)
+        except subprocess.TimeoutExpired:
+            return "the submission's process stopped responding"
+        if code < 0:
+            name = signal.Signals(-code).name
+            if -code == signal.SIGKILL:
+                return f"the submission's process was killed ({name}), most likely for using too much memory"
+            return f"the submission's process crashed ({name})"
+        return f"the submission's process exited (exit code {code}), e.g. through os._exit or sys.exit"
+
+    # -- the protocol ---------------------------------------------------------------
+    def _start(self) -> None:
+        """Start a worker and run the notebook's cells, skipping the ones known to kill it."""
+        while self._proc is None:
+            if self.restarts > self.limits.max_restarts:
+                self._given_up = (
+                    f"not run: the submission's process had to be restarted {self.restarts} times; "
+                    "grading of this notebook stopped"
+                )
+                raise WorkerGone(self._given_up)
+            self._spawn()
+            current = None
+            try:
+                self._send(
+                    {
+                        "cells": self.cells,
+                        "skip": sorted(self.skip),
+                        "memory_mb": self.limits.memory_mb,
+                        "output_kb": self.limits.output_kb,
+                    }
+                )
+                deadline = time.monotonic() + self.limits.notebook_s
+                overrun = f"the notebook ran past its {self.limits.notebook_s:g} s limit"
+                while True:
+                    event = self._receive(deadline, overrun)
+                    if event.get("event") == "cell":
+                        current = int(event["index"])
+                        if event.get("phase") == "end" and event.get("error"):
+                            self._note(f"cell {current} raised {event['error']}")
+                    elif event.get("event") == "cells_done":
+                        self.functions = [str(f) for f in event.get("functions", [])]
+                        if event.get("output_dropped"):
+                            self._note(
+                                f"the notebook printed more than {self.limits.output_kb} KB; "
+                                f"{event['output_dropped']} characters were dropped"
+                            )
+                        return
+            except WorkerGone as gone:
+                self.restarts += 1
+                self._kill()
+                if current is None:  # died before any cell: nothing to skip, retrying won't help
+                    self._given_up = f"not run: {gone.reason} before running any cell"
+                    raise WorkerGone(self._given_up) from gone
+                self._note(f"cell {current} was skipped: while it ran, {_lower(gone.reason)}")
+                self.skip.add(current)
+
+    def _note(self, text: str) -> None:
+        if text not in self.notes:
+            self.notes.append(text)
+
+    def call(self, exercise_id: str, function: str, case: int, inputs: Any) -> dict[str, Any]:
+        """Call the submission's ``function`` on one case; returns the worker's result event,
+        or ``{"status": "died", "error": reason}``."""
+        if self._given_up:
+            return {"status": "died", "error": self._given_up}
+        try:
+            self._start()
+        except WorkerGone as gone:
+            return {"status": "died", "error": gone.reason}
+        request = {
+            "exercise": exercise_id,
+            "function": function,
+            "case": case,
+            "inputs": inputs,
+            "timeout": self.limits.call_s,
+        }
+        try:
+            self._send(request)
+            deadline = time.monotonic() + self.limits.call_s + 3.0  # the worker's own alarm first
+            return self._receive(deadline, f"the call ran past its {self.limits.call_s:g} s limit")
+        except WorkerGone as gone:
+            self.restarts += 1
+            self._kill()
+            return {"status": "died", "error": gone.reason}
+
+
+def _lower(text: str) -> str:
+    return text[:1].lower() + text[1:]
