@@ -31,6 +31,7 @@ from rlcourse.course.grading.session import Limits, Session
 from rlcourse.course.values import decode, encode
 
 LECTURE_NOTEBOOK = re.compile(r"^\d\d_")
+MAX_FATAL_CALLS = 2
 
 
 @dataclass(frozen=True)
@@ -180,7 +181,12 @@ def _grade_exercise(
         return ExerciseResult(exercise, tuple(CaseResult(c, "not run", notes[0]) for c in cases))
     outcomes: list[CaseResult] = []
     used_reference = False
+    fatal = 0  # calls that timed out or ended the process
     for k, case in enumerate(cases):
+        if fatal >= MAX_FATAL_CALLS:
+            reason = f"not run: the function timed out or ended its process on {fatal} earlier cases"
+            outcomes.append(CaseResult(case, "not run", reason))
+            continue
         expected = exercise.expected(case)
         event = session.call(exercise.id, exercise.function, k, encode(case.inputs))
         status = event.get("status")
@@ -194,10 +200,10 @@ def _grade_exercise(
                 outcomes.append(CaseResult(case, "failed", "the returned value could not be read"))
                 continue
             outcomes.append(judge(exercise, case, expected, got))
-        elif status == "timeout":
-            outcomes.append(
-                CaseResult(case, "error", f"the call ran past its {config.limits.call_s:g} s limit")
-            )
+        elif status in ("timeout", "died"):
+            fatal += 1
+            reason = event.get("error") or f"the call ran past its {config.limits.call_s:g} s limit"
+            outcomes.append(CaseResult(case, "error", str(reason)))
         elif status == "tampered":
             outcomes.append(
                 CaseResult(case, "error", "the call removed the grader's call monitor (sys.setprofile)")

@@ -34,7 +34,8 @@ class Limits:
         call_s: wall-clock seconds for one call of a graded function.
         memory_mb: memory of the worker process (address space and resident size).
         output_kb: what the submission may print; the rest is dropped.
-        max_restarts: how often a worker may be replaced after dying or overrunning.
+        max_restarts: how often a worker may be replaced after dying or overrunning in a
+            cell (each graded function separately gives up after two fatal calls).
     """
 
     notebook_s: float = 300.0
@@ -220,7 +221,7 @@ class Session:
                     if event.get("event") == "cell":
                         current = int(event["index"])
                         if event.get("phase") == "end" and event.get("error"):
-                            self._note(f"cell {current} raised {event['error']}")
+                            self._note(f"code cell {current + 1} raised {event['error']}")
                     elif event.get("event") == "cells_done":
                         self.functions = [str(f) for f in event.get("functions", [])]
                         if event.get("output_dropped"):
@@ -235,7 +236,7 @@ class Session:
                 if current is None:  # died before any cell: nothing to skip, retrying won't help
                     self._given_up = f"not run: {gone.reason} before running any cell"
                     raise WorkerGone(self._given_up) from gone
-                self._note(f"cell {current} was skipped: while it ran, {_lower(gone.reason)}")
+                self._note(f"code cell {current + 1} was skipped: while it ran, {_lower(gone.reason)}")
                 self.skip.add(current)
 
     def _note(self, text: str) -> None:
@@ -263,7 +264,6 @@ class Session:
             deadline = time.monotonic() + self.limits.call_s + 3.0  # the worker's own alarm first
             return self._receive(deadline, f"the call ran past its {self.limits.call_s:g} s limit")
         except WorkerGone as gone:
-            self.restarts += 1
             self._kill()
             return {"status": "died", "error": gone.reason}
 

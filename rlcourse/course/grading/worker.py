@@ -109,7 +109,7 @@ def _error_text(exc: BaseException) -> str:
     text = f"{type(exc).__name__}: {exc}"
     if frames:
         f = frames[-1]
-        text += f" (cell {f.filename[6:-1]}, line {f.lineno}: {(f.line or '').strip()})"
+        text += f" (code cell {int(f.filename[6:-1]) + 1}, line {f.lineno}: {(f.line or '').strip()})"
     return text[:2000]
 
 
@@ -215,7 +215,18 @@ def _seed_libraries() -> None:
         sys.modules["torch"].manual_seed(0)
 
 
+def _die_with_parent() -> None:
+    """Ask Linux to kill this process when the grader dies (kill -9 included)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the grader's kill of the group still applies
+        pass
+
+
 def main() -> None:
+    _die_with_parent()
     cmd_fd, event_fd = int(sys.argv[1]), int(sys.argv[2])
     worker = Worker(cmd_fd, event_fd)
     job = worker.receive()
