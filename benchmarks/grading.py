@@ -1,0 +1,82 @@
+"""Grading benchmark: 50 submissions of one lecture with --jobs 1 and --jobs 2.
+
+    python benchmarks/grading.py [--n 50] [--lecture 01]
+
+Reports the wall time of each run, the speed-up, and the per-submission overhead: the
+time to grade one submission minus the time its notebook's cells take to execute on
+their own (measured here, in this process, on the same notebook).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import nbformat
+
+from rlcourse.course.grading import GradingConfig, grade
+from rlcourse.course.grading.grader import code_cells
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def notebook_seconds(path: Path, repeats: int = 3) -> float:
+    """How long the notebook's code cells take to execute in a fresh namespace."""
+    times = []
+    for _ in range(repeats):
+        namespace: dict = {"__name__": "__main__"}
+        start = time.perf_counter()
+        for source in code_cells(path):
+            if not source.lstrip().startswith("check("):
+                exec(compile(source, "<cell>", "exec"), namespace)
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--n", type=int, default=50)
+    parser.add_argument("--lecture", default="01")
+    args = parser.parse_args()
+    source = next((ROOT / "solutions").glob(f"{args.lecture}_*.ipynb"))
+    nb = nbformat.read(source, as_version=4)
+    with tempfile.TemporaryDirectory() as tmp:
+        subs = Path(tmp) / "subs"
+        subs.mkdir()
+        for i in range(args.n):
+            nb.cells[0].source = f"Submission {i}"  # distinct files, same code
+            nbformat.write(nb, subs / f"student{i:03d}.ipynb")
+        own = notebook_seconds(subs / "student000.ipynb")
+        rows = {}
+        for jobs in (1, 2):
+            config = GradingConfig(lecture=args.lecture, out=Path(tmp) / f"out{jobs}", jobs=jobs)
+            start = time.perf_counter()
+            run = grade([subs], config, log=lambda *_: None)
+            wall = time.perf_counter() - start
+            per = [r["seconds"] for r in run.records.values()]
+            rows[jobs] = {"wall_s": wall, "median_submission_s": statistics.median(per)}
+        overhead = rows[1]["median_submission_s"] - own
+        report = {
+            "submissions": args.n,
+            "lecture": args.lecture,
+            "notebook_own_execution_s": round(own, 3),
+            "jobs1_wall_s": round(rows[1]["wall_s"], 2),
+            "jobs2_wall_s": round(rows[2]["wall_s"], 2),
+            "speedup": round(rows[1]["wall_s"] / rows[2]["wall_s"], 2),
+            "overhead_per_submission_s": round(overhead, 3),
+        }
+        print(json.dumps(report, indent=2))
+        print(
+            f"\n| submissions | --jobs 1 | --jobs 2 | speed-up | overhead per submission |\n"
+            f"|---|---|---|---|---|\n"
+            f"| {args.n} | {report['jobs1_wall_s']} s | {report['jobs2_wall_s']} s | "
+            f"{report['speedup']}x | {report['overhead_per_submission_s']} s |"
+        )
+
+
+if __name__ == "__main__":
+    main()
