@@ -1,0 +1,194 @@
+"""The deep face of the deadly triad: Q-learning with a neural network on CartPole-v1.
+
+Q-learning with a multilayer perceptron has all three elements of the triad: function
+approximation (the network), bootstrapping (the target r + gamma max_a' Q(s', a')) and
+off-policy learning (it learns the greedy policy while acting epsilon-greedily). This
+module trains it two ways and records the largest Q estimate it ever makes:
+
+- *online*: one update per environment step, on that step's transition only, with the
+  target computed by the network being trained (the "naive" Neural Q-learning);
+- *stabilised*: DQN's two fixes, an experience-replay buffer sampled in minibatches and
+  a target network copied every ``target_period`` steps (Mnih et al. 2015).
+
+CartPole pays +1 per step, so no discounted return can exceed 1 / (1 - gamma); an
+estimate above that bound is "soft divergence" (van Hasselt et al. 2018, "Deep
+reinforcement learning and the deadly triad"). Episodes end by ``terminated`` (the pole
+fell: v = 0 after it) or ``truncated`` (500 steps: the task itself goes on, so the
+target still bootstraps).
+
+A compact replay buffer lives here; lecture 03 builds DQN and its extensions properly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+
+@dataclass(frozen=True)
+class OnlineQConfig:
+    """Hyperparameters of the CartPole experiment."""
+
+    total_steps: int = 10_000
+    """Environment steps per run (one gradient step each)."""
+    gamma: float = 0.99
+    """Discount factor gamma; 1 / (1 - gamma) = 100 bounds every discounted return."""
+    lr: float = 1e-3
+    """Adam step size alpha (typical 1e-4 .. 1e-3)."""
+    hidden: int = 64
+    """Width of the two hidden layers of the Q-network."""
+    epsilon_start: float = 1.0
+    """Exploration rate epsilon at the first step."""
+    epsilon_end: float = 0.05
+    """Exploration rate after the linear decay."""
+    epsilon_decay_steps: int = 5_000
+    """Steps over which epsilon decays linearly."""
+    replay: bool = False
+    """Sample minibatches from a replay buffer (True) or learn from the latest transition only."""
+    target_network: bool = False
+    """Bootstrap from a periodically copied target network (True) or from the online one."""
+    buffer_size: int = 10_000
+    """Replay capacity N (transitions)."""
+    batch_size: int = 32
+    """Minibatch size when ``replay`` is on."""
+    target_period: int = 500
+    """Steps C between copies of the online weights into the target network."""
+
+
+def q_learning_target(
+    r: torch.Tensor, q_next: torch.Tensor, terminated: torch.Tensor, gamma: float
+) -> torch.Tensor:
+    """y = r + gamma (1 - terminated) max_a' q_next[a'] (the seed's DQN target).
+
+    Only ``terminated`` stops bootstrapping; a time-limit truncation does not.
+
+    Args:
+        r: rewards, shape ``(B,)``.
+        q_next: Q(s', .) from the network that bootstraps, shape ``(B, n_actions)``.
+        terminated: 1.0 where s' is terminal, shape ``(B,)``.
+        gamma: discount factor.
+
+    >>> q_learning_target(torch.tensor([1.0, 1.0]), torch.tensor([[2.0, 3.0], [2.0, 3.0]]),
+    ...                   torch.tensor([0.0, 1.0]), 0.5)
+    tensor([2.5000, 1.0000])
+    """
+    return r + gamma * (1.0 - terminated) * q_next.max(dim=1).values
+
+
+def q_network(obs_dim: int, n_actions: int, hidden: int) -> nn.Module:
+    """State in, one Q-value per action out (the seed's "state-in-values-out" design)."""
+    return nn.Sequential(
+        nn.Linear(obs_dim, hidden),
+        nn.ReLU(),
+        nn.Linear(hidden, hidden),
+        nn.ReLU(),
+        nn.Linear(hidden, n_actions),
+    )
+
+
+class ReplayBuffer:
+    """A ring buffer of transitions (s, a, r, s', terminated), sampled uniformly."""
+
+    def __init__(self, capacity: int, obs_dim: int) -> None:
+        self.s = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self.s_next = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self.a = np.zeros(capacity, dtype=np.int64)
+        self.r = np.zeros(capacity, dtype=np.float32)
+        self.terminated = np.zeros(capacity, dtype=np.float32)
+        self.capacity, self.size, self.i = capacity, 0, 0
+
+    def add(self, s, a, r, s_next, terminated) -> None:
+        self.s[self.i], self.a[self.i], self.r[self.i] = s, a, r
+        self.s_next[self.i], self.terminated[self.i] = s_next, terminated
+        self.i = (self.i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, rng: np.random.Generator, batch_size: int) -> tuple[torch.Tensor, ...]:
+        idx = rng.integers(self.size, size=batch_size)
+        return tuple(torch.as_tensor(x[idx]) for x in (self.s, self.a, self.r, self.s_next, self.terminated))
+
+
+def train_q_network(config: OnlineQConfig, seed: int) -> dict[str, np.ndarray]:
+    """Train a Q-network on CartPole-v1; record max_a Q(s_t, a) at every step.
+
+    Returns:
+        ``max_q``: max_a Q(S_t, a) of the online network at each step, shape
+        ``(total_steps,)``; ``returns``: the undiscounted return of each finished
+        episode; ``episode_end``: the step at which each finished.
+    """
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    env = gym.make("CartPole-v1")
+    obs_dim, n_actions = env.observation_space.shape[0], env.action_space.n
+    q = q_network(obs_dim, n_actions, config.hidden)
+    q_targ = q_network(obs_dim, n_actions, config.hidden)
+    q_targ.load_state_dict(q.state_dict())
+    opt = torch.optim.Adam(q.parameters(), lr=config.lr, fused=True)  # fused: faster on CPU
+    buffer = ReplayBuffer(config.buffer_size, obs_dim) if config.replay else None
+
+    max_q = np.zeros(config.total_steps)
+    returns, episode_end, ret = [], [], 0.0
+    s, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    for t in range(config.total_steps):
+        frac = min(1.0, t / config.epsilon_decay_steps)
+        epsilon = config.epsilon_start + frac * (config.epsilon_end - config.epsilon_start)
+        with torch.no_grad():
+            q_s = q(torch.as_tensor(s, dtype=torch.float32))
+        max_q[t] = float(q_s.max())
+        a = int(env.action_space.sample()) if rng.random() < epsilon else int(q_s.argmax())
+        s_next, r, terminated, truncated, _ = env.step(a)
+        ret += r
+
+        if buffer is not None:
+            buffer.add(s, a, r, s_next, float(terminated))
+            batch = buffer.sample(rng, min(config.batch_size, buffer.size))
+        else:  # learn from this transition alone: consecutive updates are correlated
+            batch = (
+                torch.as_tensor(s, dtype=torch.float32)[None],
+                torch.tensor([a]),
+                torch.tensor([r], dtype=torch.float32),
+                torch.as_tensor(s_next, dtype=torch.float32)[None],
+                torch.tensor([float(terminated)]),
+            )
+        bs, ba, br, bs_next, bterm = batch
+        with torch.no_grad():  # semi-gradient: the target is a constant
+            bootstrap = q_targ if config.target_network else q  # the crucial line
+            y = q_learning_target(br, bootstrap(bs_next), bterm, config.gamma)
+        q_sa = q(bs).gather(1, ba[:, None]).squeeze(1)
+        loss = nn.functional.mse_loss(q_sa, y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if config.target_network and (t + 1) % config.target_period == 0:
+            q_targ.load_state_dict(q.state_dict())
+
+        s = s_next
+        if terminated or truncated:
+            returns.append(ret)
+            episode_end.append(t + 1)
+            ret = 0.0
+            s, _ = env.reset()
+    env.close()
+    return dict(max_q=max_q, returns=np.array(returns), episode_end=np.array(episode_end))
+
+
+def soft_divergence_experiment(
+    seeds: list[int], config: OnlineQConfig | None = None
+) -> dict[str, list[dict[str, np.ndarray]]]:
+    """Run each seed without stabilisers ("online") and with replay and a target network."""
+    config = config or OnlineQConfig()
+    variants = {
+        "online": OnlineQConfig(**{**config.__dict__, "replay": False, "target_network": False}),
+        "replay + target": OnlineQConfig(**{**config.__dict__, "replay": True, "target_network": True}),
+    }
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny networks: threads cost more than they save
+    try:
+        return {name: [train_q_network(c, seed) for seed in seeds] for name, c in variants.items()}
+    finally:
+        torch.set_num_threads(threads)

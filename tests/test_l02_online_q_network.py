@@ -1,0 +1,37 @@
+"""Lecture 02's neural experiment: the Q-learning target and a short CartPole run."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from rlcourse.algos.online_q_network import OnlineQConfig, ReplayBuffer, q_learning_target, train_q_network
+
+
+def test_q_learning_target_bootstraps_unless_terminated():
+    r = torch.tensor([1.0, 1.0, 0.0])
+    q_next = torch.tensor([[2.0, 5.0], [2.0, 5.0], [-1.0, -3.0]])
+    terminated = torch.tensor([0.0, 1.0, 0.0])  # a truncated step is *not* terminated
+    y = q_learning_target(r, q_next, terminated, gamma=0.9)
+    torch.testing.assert_close(y, torch.tensor([1 + 0.9 * 5, 1.0, 0.9 * -1]))
+
+
+def test_replay_buffer_wraps_around():
+    buf = ReplayBuffer(capacity=3, obs_dim=1)
+    for i in range(5):
+        buf.add([i], i % 2, float(i), [i + 1], 0.0)
+    assert buf.size == 3
+    assert sorted(buf.r.tolist()) == [2.0, 3.0, 4.0]
+    s, a, r, s_next, term = buf.sample(np.random.default_rng(0), 8)
+    assert s.shape == (8, 1) and torch.all(s_next == s + 1)
+
+
+def test_short_runs_are_deterministic_and_record_every_step():
+    config = OnlineQConfig(
+        total_steps=300, epsilon_decay_steps=150, replay=True, target_network=True, target_period=50
+    )
+    a, b = train_q_network(config, seed=0), train_q_network(config, seed=0)
+    assert a["max_q"].shape == (300,)
+    np.testing.assert_array_equal(a["max_q"], b["max_q"])
+    assert len(a["returns"]) == len(a["episode_end"]) > 0
+    assert a["returns"].sum() <= 300  # +1 per step, and only finished episodes count
