@@ -25,6 +25,8 @@ dependencies:
       - pytest-xdist==3.9.0
       - ruff==0.17.7
       - psutil==7.2.2
+      - ale-py==0.12.1
+      - opencv-python-headless==5.1.0.95
       - anyio==4.16.0
       - argon2-cffi-bindings==26.2.0
       - argon2-cffi==25.1.0
