@@ -63,9 +63,10 @@ def plot_tilings(ax: Axes, coder: TileCoder, point: np.ndarray | None = None) ->
         # of a tile width, and a shift up of the state is a shift down of the grid.
         offset = (t * (2 * np.arange(2) + 1) % coder.n_tilings) / coder.n_tilings * width
         origin = low - offset
-        for i in range(side + 1):
-            ax.axvline(origin[0] + i * width[0], color=colors[t], lw=0.8, alpha=0.6)
-            ax.axhline(origin[1] + i * width[1], color=colors[t], lw=0.8, alpha=0.6)
+        lines = origin[:, None] + np.arange(side + 1)[None, :] * width[:, None]  # (2, side+1)
+        kw = dict(color=colors[t], lw=0.8, alpha=0.6)
+        ax.vlines(lines[0], lines[1, 0], lines[1, -1], **kw)
+        ax.hlines(lines[1], lines[0, 0], lines[0, -1], **kw)
         if active is not None:
             cell = np.unravel_index(active[t] - t * side**2, (side, side))
             corner = origin + np.array(cell) * width
