@@ -39,8 +39,8 @@ lab: setup
 test: setup lint exercises unit notebooks
 
 lint: setup
-	$(VENV)/bin/ruff check rlcourse tests notebooks solutions exercises conftest.py
-	$(VENV)/bin/ruff format --check rlcourse tests notebooks solutions exercises conftest.py
+	$(VENV)/bin/ruff check rlcourse tests benchmarks notebooks solutions exercises conftest.py
+	$(VENV)/bin/ruff format --check rlcourse tests benchmarks notebooks solutions exercises conftest.py
 
 exercises: setup
 	$(VENV)/bin/rlcourse exercises check
@@ -53,6 +53,17 @@ notebooks: setup
 	$(PY) -m pytest -p no:cacheprovider -n $(JOBS) --dist loadfile --nbval-lax \
 		--nbval-kernel-name $(KERNEL) --nbval-cell-timeout 600 \
 		-o testpaths= notebooks solutions exercises
+
+# The benchmark (not part of `make test`): rlcourse's agents beside Stable-Baselines3, each
+# notebook's time, the whole suite's time, and the grader's throughput. Writes bench-out/.
+BENCH_STAMP := $(VENV)/.rlcourse-bench-installed
+$(BENCH_STAMP): requirements-bench.txt $(STAMP)
+	$(PY) -m pip install --quiet -r requirements-bench.txt
+	@touch $(BENCH_STAMP)
+
+bench: setup $(BENCH_STAMP)
+	$(PY) benchmarks/run.py --seeds 5 --notebooks --suite --out bench-out
+	$(PY) benchmarks/grading.py | tee bench-out/grading.md
 
 environment: setup
 	$(PY) -m rlcourse.course.environment_file > environment.yml

@@ -1,0 +1,106 @@
+"""The agents the benchmark compares: each rlcourse agent beside its Stable-Baselines3 peer.
+
+A pair is one small entry: the task, the budget, the solve criterion, and two functions
+with the same signature ``train(env_id, steps, seed, callback, every)``. Each calls
+``callback(env_steps, act)`` every ``every`` env steps, where ``act(obs) -> action`` is the
+current greedy policy; a ``True`` from the callback stops training.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+Callback = Callable[[int, Callable[[Any], Any]], bool]
+Train = Callable[[str, int, int, Callback, int], None]
+
+
+@dataclass(frozen=True)
+class Pair:
+    """One comparison: our agent and its peer on the same task and budget.
+
+    Attributes:
+        name: short name, e.g. ``"dqn"``.
+        env_id: the Gymnasium task.
+        steps: the env-step budget of every run.
+        solve_return: the solve criterion: greedy mean return at least this.
+        eval_episodes: episodes per greedy evaluation.
+        eval_every: env steps between evaluations (the same for both).
+        ours: trains the rlcourse agent.
+        peer: trains the Stable-Baselines3 agent with rl-baselines3-zoo's tuned settings.
+        peer_settings: those settings, for the report.
+    """
+
+    name: str
+    env_id: str
+    steps: int
+    solve_return: float
+    eval_episodes: int
+    eval_every: int
+    ours: Train
+    peer: Train
+    peer_settings: dict[str, Any]
+
+
+# rl-baselines3-zoo, hyperparams/dqn.yml, CartPole-v1
+SB3_DQN_CARTPOLE = dict(
+    learning_rate=2.3e-3,
+    batch_size=64,
+    buffer_size=100_000,
+    learning_starts=1000,
+    gamma=0.99,
+    target_update_interval=10,
+    train_freq=256,
+    gradient_steps=128,
+    exploration_fraction=0.16,
+    exploration_final_eps=0.04,
+    policy_kwargs=dict(net_arch=[256, 256]),
+)
+
+
+def ours_dqn(env_id: str, steps: int, seed: int, callback: Callback, every: int) -> None:
+    from rlcourse.algos.dqn import DQNConfig, train_dqn
+
+    config = dataclasses.replace(DQNConfig.cartpole(), total_steps=steps)
+    train_dqn(
+        env_id,
+        config,
+        seed,
+        callback=lambda step, agent: callback(step, agent.greedy_action),
+        callback_every=every,
+    )
+
+
+def sb3_dqn(env_id: str, steps: int, seed: int, callback: Callback, every: int) -> None:
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    model = DQN("MlpPolicy", env_id, seed=seed, device="cpu", verbose=0, **SB3_DQN_CARTPOLE)
+
+    def act(obs: Any) -> int:
+        return int(model.predict(obs, deterministic=True)[0])
+
+    class Every(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps % every == 0:
+                return not callback(self.num_timesteps, act)
+            return True
+
+    model.learn(total_timesteps=steps, callback=Every())
+
+
+PAIRS: dict[str, Pair] = {
+    "dqn": Pair(
+        name="dqn",
+        env_id="CartPole-v1",
+        steps=50_000,
+        solve_return=475.0,
+        eval_episodes=20,
+        eval_every=2000,
+        ours=ours_dqn,
+        peer=sb3_dqn,
+        peer_settings=SB3_DQN_CARTPOLE,
+    ),
+}

@@ -1,0 +1,269 @@
+"""The benchmark: rlcourse's agents beside Stable-Baselines3, and the course's running time.
+
+    make bench                                   # everything, 5 seeds
+    python benchmarks/run.py --pairs dqn --seeds 5 --out bench-out
+    python benchmarks/run.py --no-agents --notebooks --suite   # only the course's times
+
+For each pair and seed, ours and the peer run alternately, each in a fresh process, on
+the same task and env-step budget. Every ``eval_every`` steps the same evaluator runs the
+current greedy policy for ``eval_episodes`` episodes (fixed evaluation seeds, the same for
+both); its time is excluded from the training time. Written to ``--out``: ``results.json``,
+``results.csv``, ``report.md`` (the tables) and ``return_vs_time.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from pairs import PAIRS, Pair  # noqa: E402
+
+EVAL_SEED = 10_000
+TARGET_RATIO = 0.5
+
+
+def run_one(pair: Pair, impl: str, seed: int, steps: int, stop_at_solve: bool) -> dict[str, Any]:
+    """Train one agent in this process and measure it (called in a fresh process)."""
+    import gymnasium as gym
+
+    from rlcourse.blocks.evaluation import evaluate_policy
+
+    eval_env = gym.make(pair.env_id)
+    curve: list[tuple[int, float, float]] = []
+    excluded = {"wall": 0.0, "cpu": 0.0}
+    solved: dict[str, float] = {}
+    start_wall, start_cpu = time.perf_counter(), time.process_time()
+
+    def callback(step: int, act: Any) -> bool:
+        w0, c0 = time.perf_counter(), time.process_time()
+        train_wall = w0 - start_wall - excluded["wall"]  # training time so far, evaluations left out
+        train_cpu = c0 - start_cpu - excluded["cpu"]
+        mean = float(evaluate_policy(eval_env, act, pair.eval_episodes, seed=EVAL_SEED).mean())
+        excluded["wall"] += time.perf_counter() - w0
+        excluded["cpu"] += time.process_time() - c0
+        curve.append((step, train_wall, mean))
+        if not solved and mean >= pair.solve_return:
+            solved.update(steps=step, wall_s=train_wall, cpu_s=train_cpu)
+        return bool(solved) and stop_at_solve
+
+    train = pair.ours if impl == "ours" else pair.peer
+    train(pair.env_id, steps, seed, callback, pair.eval_every)
+    wall = time.perf_counter() - start_wall - excluded["wall"]
+    cpu = time.process_time() - start_cpu - excluded["cpu"]
+    final = curve[-1][2] if curve else float("nan")
+    return {
+        "pair": pair.name,
+        "impl": impl,
+        "seed": seed,
+        "steps": steps,
+        "train_wall_s": round(wall, 3),
+        "train_cpu_s": round(cpu, 3),
+        "eval_wall_s": round(excluded["wall"], 3),
+        "solved_steps": solved.get("steps"),
+        "solved_wall_s": round(solved["wall_s"], 3) if solved else None,
+        "solved_cpu_s": round(solved["cpu_s"], 3) if solved else None,
+        "final_greedy_return": final,
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "curve": curve,
+    }
+
+
+def run_in_fresh_process(pair: str, impl: str, seed: int, steps: int, stop: bool) -> dict[str, Any]:
+    cmd = [sys.executable, __file__, "_one", pair, impl, str(seed), str(steps), str(int(stop))]
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    if done.returncode != 0:
+        raise RuntimeError(f"{impl} {pair} seed {seed} failed:\n{done.stderr[-3000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def agent_table(runs: list[dict[str, Any]], pair: Pair) -> str:
+    """A Markdown table per seed: time to solve for ours and the peer, and their ratio."""
+    by = {(r["impl"], r["seed"]): r for r in runs if r["pair"] == pair.name}
+    seeds = sorted({s for _, s in by})
+    lines = [
+        f"**{pair.name} on {pair.env_id}** ({pair.steps} env steps; solved = greedy mean >= "
+        f"{pair.solve_return:g} over {pair.eval_episodes} episodes, checked every {pair.eval_every} steps; "
+        "evaluation time excluded)",
+        "",
+        "| seed | ours: solve (s / steps) | peer: solve (s / steps) | ours/peer | ours final | peer final "
+        "| ours train wall / CPU (s) | peer train wall / CPU (s) | peak MB ours / peer |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    ratios = []
+    for s in seeds:
+        o, p = by.get(("ours", s)), by.get(("peer", s))
+        if not (o and p):
+            continue
+        ratio = None
+        if o["solved_wall_s"] is not None and p["solved_wall_s"] is not None:
+            ratio = o["solved_wall_s"] / p["solved_wall_s"]
+            ratios.append(ratio)
+
+        def solve(r: dict[str, Any]) -> str:
+            return (
+                f"{r['solved_wall_s']:.1f} / {r['solved_steps']}"
+                if r["solved_wall_s"] is not None
+                else "not solved"
+            )
+
+        lines.append(
+            f"| {s} | {solve(o)} | {solve(p)} | {f'{ratio:.2f}' if ratio is not None else '-'} | "
+            f"{o['final_greedy_return']:.1f} | {p['final_greedy_return']:.1f} | "
+            f"{o['train_wall_s']:.1f} / {o['train_cpu_s']:.1f} | {p['train_wall_s']:.1f} / {p['train_cpu_s']:.1f} | "
+            f"{o['peak_rss_mb']:.0f} / {p['peak_rss_mb']:.0f} |"
+        )
+    n_o = sum(by[("ours", s)]["solved_wall_s"] is not None for s in seeds if ("ours", s) in by)
+    n_p = sum(by[("peer", s)]["solved_wall_s"] is not None for s in seeds if ("peer", s) in by)
+    lines.append("")
+    if ratios:
+        median = statistics.median(ratios)
+        verdict = "met" if median <= TARGET_RATIO else "NOT met"
+        lines.append(
+            f"Median ours/peer time to solve: **{median:.2f}** over {len(ratios)} seeds where both solved "
+            f"(target <= {TARGET_RATIO}: {verdict}). Solved: ours {n_o}/{len(seeds)}, peer {n_p}/{len(seeds)}."
+        )
+    else:
+        lines.append(f"No seed where both solved. Solved: ours {n_o}/{len(seeds)}, peer {n_p}/{len(seeds)}.")
+    return "\n".join(lines)
+
+
+def plot(runs: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = sorted({r["pair"] for r in runs})
+    fig, axes = plt.subplots(1, len(names), figsize=(6 * len(names), 4), squeeze=False)
+    for ax, name in zip(axes[0], names, strict=True):
+        for r in (r for r in runs if r["pair"] == name):
+            t = [c[1] for c in r["curve"]]
+            g = [c[2] for c in r["curve"]]
+            color = "tab:blue" if r["impl"] == "ours" else "tab:orange"
+            ax.plot(t, g, color=color, alpha=0.7, label=f"{'rlcourse' if r['impl'] == 'ours' else 'SB3'}")
+        handles, labels = ax.get_legend_handles_labels()
+        unique = dict(zip(labels, handles, strict=True))
+        ax.legend(unique.values(), unique.keys())
+        ax.set(
+            xlabel="training wall time (s)",
+            ylabel="greedy mean return",
+            title=f"{name}: {PAIRS[name].env_id}",
+        )
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def notebook_times(paths: list[Path], timeout: int = 900) -> list[tuple[str, float, str]]:
+    """Execute each notebook with nbclient in the course kernel and time it."""
+    import nbclient
+    import nbformat
+
+    rows = []
+    for path in paths:
+        nb = nbformat.read(path, as_version=4)
+        client = nbclient.NotebookClient(
+            nb, kernel_name="rlcourse", timeout=timeout, allow_errors=path.parent.name == "exercises"
+        )
+        start = time.perf_counter()
+        status = "ok"
+        try:
+            client.execute(cwd=str(path.parent))
+        except Exception as exc:  # a failing notebook is reported, the others still timed
+            status = f"failed: {type(exc).__name__}"
+        rows.append((str(path.relative_to(ROOT)), time.perf_counter() - start, status))
+    return rows
+
+
+def suite_time() -> tuple[float, int]:
+    start = time.perf_counter()
+    done = subprocess.run(["make", "test"], cwd=ROOT, capture_output=True, text=True)
+    return time.perf_counter() - start, done.returncode
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import torch
+
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, torch {torch.__version__}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "_one":
+        name, impl, seed, steps, stop = argv[1:6]
+        print(json.dumps(run_one(PAIRS[name], impl, int(seed), int(steps), stop == "1")))
+        return 0
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--pairs", nargs="*", default=list(PAIRS), help="which pairs (default: all)")
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=None, help="override every pair's step budget")
+    parser.add_argument("--stop-at-solve", action="store_true", help="end each run once it is solved")
+    parser.add_argument("--no-agents", action="store_true", help="skip the agent comparison")
+    parser.add_argument("--notebooks", action="store_true", help="time every notebook")
+    parser.add_argument("--suite", action="store_true", help="time the whole `make test`")
+    parser.add_argument("--out", default="bench-out")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    sections = [f"Machine: {machine()}. Command: `python benchmarks/run.py {' '.join(argv)}`."]
+    runs: list[dict[str, Any]] = []
+    if not args.no_agents:
+        for name in args.pairs:
+            pair = PAIRS[name]
+            for seed in range(args.seeds):
+                for impl in ("ours", "peer"):  # alternately, so that drifts in load hit both
+                    run = run_in_fresh_process(name, impl, seed, args.steps or pair.steps, args.stop_at_solve)
+                    print(
+                        f"{name} {impl} seed {seed}: solved at {run['solved_wall_s']} s / {run['solved_steps']} "
+                        f"steps, final {run['final_greedy_return']:.1f}",
+                        flush=True,
+                    )
+                    runs.append(run)
+            sections.append(agent_table(runs, pair))
+        (out / "results.json").write_text(json.dumps(runs, indent=1))
+        with open(out / "results.csv", "w", newline="") as f:
+            fields = [k for k in runs[0] if k != "curve"] if runs else []
+            writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows(runs)
+        if runs:
+            plot(runs, out / "return_vs_time.png")
+    if args.notebooks:
+        paths = sorted(p for d in ("notebooks", "solutions", "exercises") for p in (ROOT / d).glob("*.ipynb"))
+        rows = notebook_times(paths)
+        table = ["| notebook | seconds | status |", "|---|---|---|"]
+        table += [f"| {p} | {t:.1f} | {s} |" for p, t, s in rows]
+        sections.append("**Notebook execution times** (nbclient, one at a time)\n\n" + "\n".join(table))
+    if args.suite:
+        seconds, code = suite_time()
+        sections.append(f"**`make test`**: {seconds:.0f} s (exit code {code}).")
+    report = "\n\n".join(sections) + "\n"
+    (out / "report.md").write_text(report)
+    print(report)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
