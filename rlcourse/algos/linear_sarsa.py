@@ -17,6 +17,7 @@ keeps trying actions that it has not yet found to be bad.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -175,7 +176,7 @@ def train(
     return steps, w, coder
 
 
-def greedy_policy(w: np.ndarray, coder: TileCoder):
+def greedy_policy(w: np.ndarray, coder: TileCoder) -> Callable[[np.ndarray], int]:
     """The greedy policy obs -> argmax_a q(obs, a, w) (ties to the lowest action)."""
 
     def policy(obs: np.ndarray) -> int:

@@ -1,5 +1,13 @@
 """Features x(s) for linear function approximation v(s, w) = w^T x(s).
 
+Four constructions from Sutton & Barto (2018), section 9.5, all with the same shape: a
+frozen dataclass with ``.n_features`` and ``.features(s)``:
+
+- :class:`StateAggregation`: one-hot group indicators (section 9.3);
+- :class:`PolynomialBasis` and :class:`FourierBasis` on the state rescaled to [0, 1]^d;
+- :class:`TileCoder` (and the pure function :func:`tile_indices`): binary, one active
+  tile per tiling.
+
 Tile coding follows Sutton & Barto (2018), section 9.5.4: several overlapping grids
 ("tilings"), each offset from the others by a fraction of a tile width, with the
 asymmetric displacement vector (1, 3, 5, ...) that the book recommends.
