@@ -81,6 +81,8 @@ def submission(tmp, student, replace=None, before=(), after=(), edit=None, raw=N
         path.write_text(raw)
         return path
     nb = nbformat.read(SOLUTION, as_version=4)
+    last_check = max(i for i, c in enumerate(nb.cells) if c.source.startswith("check("))
+    nb.cells = nb.cells[: last_check + 1]  # the capstone only costs time here
     for name, source in (replace or {}).items():
         nb.cells[_function_cell(nb, name)].source = source
     nb.cells[2:2] = [nbformat.v4.new_code_cell(s) for s in before]  # after the imports

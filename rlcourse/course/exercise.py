@@ -150,11 +150,16 @@ class ExerciseResult:
         if self.note:
             lines.append(self.note)
         bullet = "- " if markdown else "  "
+        shown: set[str] = set()
         for r in self.results:
             mark = "PASS" if r.passed else r.status.upper()
+            if not r.passed and r.status != "failed" and r.reason in shown:
+                lines.append(f"{bullet}[{mark}] {r.case.name}: the same problem as above")
+                continue
             lines.append(f"{bullet}[{mark}] {r.case.name}")
             if r.passed:
                 continue
+            shown.add(r.reason)
             detail = "    " if not markdown else "    - "
             lines.append(f"{detail}inputs: {r.inputs_text()}")
             if r.reason:
