@@ -15,6 +15,7 @@ dependencies:
       - matplotlib==3.11.2
       - jupyterlab==4.6.7
       - ipykernel==7.4.0
+      - ipywidgets==8.1.9
       - nbval==0.11.0
       - nbclient==0.11.0
       - nbformat==5.11.1
@@ -79,6 +80,7 @@ dependencies:
       - jupyter_server_terminals==0.5.4
       - jupyterlab_pygments==0.3.0
       - jupyterlab_server==2.29.0
+      - jupyterlab_widgets==3.0.17
       - kiwisolver==1.5.1
       - lark==1.3.1
       - MarkupSafe==3.0.4
@@ -136,3 +138,4 @@ dependencies:
       - webcolors==25.10.0
       - websocket-client==1.9.2
       - websockets==17.4
+      - widgetsnbextension==4.0.16
