@@ -46,7 +46,7 @@ exercises: setup
 	$(VENV)/bin/rlcourse exercises check
 
 unit: setup
-	$(PY) -m pytest -n $(JOBS) tests
+	$(PY) -m pytest -n $(JOBS) --durations=15 tests --doctest-modules rlcourse
 
 # Every notebook of the three folders, executed cell by cell in the course kernel.
 notebooks: setup
