@@ -21,19 +21,21 @@ A compact replay buffer lives here; lecture 03 builds DQN and its extensions pro
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
 
+from rlcourse.blocks.progress import progress
+
 
 @dataclass(frozen=True)
 class OnlineQConfig:
     """Hyperparameters of the CartPole experiment."""
 
-    total_steps: int = 10_000
+    total_steps: int = 5_000
     """Environment steps per run (one gradient step each)."""
     gamma: float = 0.99
     """Discount factor gamma; 1 / (1 - gamma) = 100 bounds every discounted return."""
@@ -45,7 +47,7 @@ class OnlineQConfig:
     """Exploration rate epsilon at the first step."""
     epsilon_end: float = 0.05
     """Exploration rate after the linear decay."""
-    epsilon_decay_steps: int = 5_000
+    epsilon_decay_steps: int = 2_500
     """Steps over which epsilon decays linearly."""
     replay: bool = False
     """Sample minibatches from a replay buffer (True) or learn from the latest transition only."""
@@ -55,8 +57,8 @@ class OnlineQConfig:
     """Replay capacity N (transitions)."""
     batch_size: int = 32
     """Minibatch size when ``replay`` is on."""
-    target_period: int = 500
-    """Steps C between copies of the online weights into the target network."""
+    target_period: int = 100
+    """Steps C between copies of the online weights into the target network (10 .. 10,000)."""
 
 
 def q_learning_target(
@@ -180,15 +182,23 @@ def train_q_network(config: OnlineQConfig, seed: int) -> dict[str, np.ndarray]:
 def soft_divergence_experiment(
     seeds: list[int], config: OnlineQConfig | None = None
 ) -> dict[str, list[dict[str, np.ndarray]]]:
-    """Run each seed without stabilisers ("online") and with replay and a target network."""
+    """Run each seed without stabilisers ("online") and with replay and a target network.
+
+    Returns:
+        variant name -> one :func:`train_q_network` result per seed.
+    """
     config = config or OnlineQConfig()
     variants = {
-        "online": OnlineQConfig(**{**config.__dict__, "replay": False, "target_network": False}),
-        "replay + target": OnlineQConfig(**{**config.__dict__, "replay": True, "target_network": True}),
+        "online": replace(config, replay=False, target_network=False),
+        "replay + target": replace(config, replay=True, target_network=True),
     }
+    runs = [(name, seed) for name in variants for seed in seeds]
+    results: dict[str, list[dict[str, np.ndarray]]] = {name: [] for name in variants}
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # tiny networks: threads cost more than they save
     try:
-        return {name: [train_q_network(c, seed) for seed in seeds] for name, c in variants.items()}
+        for name, seed in progress(runs, desc="CartPole runs"):
+            results[name].append(train_q_network(variants[name], seed))
     finally:
         torch.set_num_threads(threads)
+    return results
