@@ -278,3 +278,26 @@ def sample_episodes(
         terminated=T_[mask],
         n_episodes=n_episodes,
     )
+
+
+def score(mdp: TabularMDP, pi: np.ndarray, s: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """grad_theta log pi(a|s) = x(s, a) - sum_b pi(b|s) x(s, b) at each (s, a); shape ``(N, d)``."""
+    pi = np.asarray(pi, dtype=np.float64)
+    xbar = np.einsum("sa,sad->sd", pi, mdp.X)
+    return mdp.X[s, a] - xbar[s]
+
+
+def score_function_estimates(
+    mdp: TabularMDP, pi: np.ndarray, episodes: Episodes, weight: np.ndarray
+) -> np.ndarray:
+    """Each episode's estimate g_i = sum_t grad log pi(A_t|S_t) w_t; shape ``(n_episodes, d)``.
+
+    The weight w_t picks the estimator: the whole return G(tau) at every step, the
+    reward-to-go G_t, or G_t - b(S_t). Their mean over episodes estimates grad J.
+    """
+    weight = np.asarray(weight, dtype=np.float64)
+    if weight.shape != episodes.s.shape:
+        raise ValueError(f"need one weight per step, shape {episodes.s.shape}; got {weight.shape}")
+    terms = score(mdp, pi, episodes.s, episodes.a) * weight[:, None]
+    starts = np.flatnonzero(np.r_[True, episodes.ep[1:] != episodes.ep[:-1]])  # episodes are contiguous
+    return np.add.reduceat(terms, starts, axis=0)
