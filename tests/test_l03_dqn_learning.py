@@ -1,0 +1,97 @@
+"""Lecture 03: DQN learns, bootstraps through truncation, and keeps the harness contract."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import rlcourse.envs.constant_reward as constant_reward
+from rlcourse.algos.dqn import DQNConfig, train_dqn
+from rlcourse.blocks.vector_evaluation import evaluate_batched
+
+TINY = dict(
+    total_steps=2_000,
+    gamma=0.9,
+    lr=3e-3,
+    batch_size=32,
+    buffer_size=2_000,
+    learning_starts=100,
+    target_update_every=20,
+    hidden=(16,),
+    eps_decay_steps=100,
+    huber=False,  # the squared error's minimiser is the mean target; Huber's sits nearer the median
+)
+
+
+@pytest.mark.parametrize("extension", [{}, dict(n_step=3), dict(distributional=True, v_min=0.0, v_max=20.0)])
+def test_time_limit_only_env_is_learned_as_infinite_horizon(extension):
+    # Reward 1 forever, cut by a 10-step time limit: q = 1 / (1 - gamma) = 10. Treating the time
+    # limit as termination, one target in ten would be r = 1 alone: q = 0.9 (1 + 0.9 q) + 0.1 * 1,
+    # q = 1 / 0.19 = 5.3 (checked: it learns 5.4 when truncated is stored as terminated).
+    result = train_dqn(constant_reward.ENV_ID, DQNConfig(**TINY, **extension), seed=0)
+    assert len(result.episode_lengths) == 200 and (result.episode_lengths == 10).all()
+    with torch.no_grad():
+        q = result.agent.q_values(torch.ones(1, 1))[0].numpy()
+    np.testing.assert_allclose(q, [10.0, 10.0], atol=0.5)
+
+
+def test_dqn_learns_cartpole_quickly():
+    config = DQNConfig.cartpole(total_steps=12_000)
+    result = train_dqn("CartPole-v1", config, seed=0)
+    assert result.env_steps == 12_000 and result.episode_ends[-1] <= 12_000
+    assert result.episode_lengths.sum() == pytest.approx(result.episode_returns.sum())  # +1 per step
+    greedy = evaluate_batched("CartPole-v1", result.agent.greedy_actions, 10, seed=123)
+    assert greedy.mean() > 150, greedy  # a random policy averages about 22
+
+
+def test_callback_contract_and_early_stop_and_determinism():
+    calls = []
+
+    def callback(step, agent):
+        calls.append(step)
+        assert isinstance(agent.greedy_action(np.zeros(4, dtype=np.float32)), int)
+        return step >= 1_500
+
+    config = DQNConfig.cartpole(total_steps=5_000, learning_starts=200)
+    a = train_dqn("CartPole-v1", config, seed=3, callback=callback, callback_every=500)
+    assert calls == [500, 1000, 1500] and a.env_steps == 1_500
+    b = train_dqn("CartPole-v1", config, seed=3, callback=lambda s, ag: s >= 1_500, callback_every=500)
+    np.testing.assert_array_equal(a.episode_returns, b.episode_returns)
+    for p, p2 in zip(a.agent.q.parameters(), b.agent.q.parameters(), strict=True):
+        torch.testing.assert_close(p, p2, rtol=0, atol=0)
+
+
+def test_every_extension_and_rainbow_runs():
+    base = DQNConfig.cartpole(total_steps=600, learning_starts=200, batch_size=16)
+    for extra in [
+        dict(double=True),
+        dict(dueling=True),
+        dict(prioritized=True),
+        dict(noisy=True),
+        dict(tau=0.01),
+    ]:
+        assert train_dqn("CartPole-v1", DQNConfig.cartpole(**{**base.__dict__, **extra}), seed=0).updates > 0
+    assert train_dqn("CartPole-v1", base.with_rainbow(), seed=0).updates == (600 - 200) // base.train_freq + 1
+
+
+def test_target_fn_replaces_the_target():
+    seen = {}
+
+    def my_target(r, q_next_max, gamma, terminated, truncated):
+        seen.update(types={type(x) for x in (r, q_next_max, gamma, terminated, truncated)})
+        return np.zeros_like(r)  # a target of 0 everywhere: Q must shrink towards 0
+
+    config = DQNConfig.cartpole(total_steps=1_500, learning_starts=200)
+    result = train_dqn("CartPole-v1", config, seed=0, target_fn=my_target)
+    assert seen["types"] == {np.ndarray}
+    with torch.no_grad():
+        q = result.agent.q_values(torch.zeros(1, 4))
+    assert q.abs().max() < 0.5
+    with pytest.raises(ValueError):
+        train_dqn("CartPole-v1", DQNConfig.cartpole(double=True), seed=0, target_fn=my_target)
+
+
+def test_rejects_continuous_actions():
+    with pytest.raises(ValueError, match="discrete"):
+        train_dqn("Pendulum-v1", DQNConfig(total_steps=10), seed=0)

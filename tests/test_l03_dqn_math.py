@@ -1,0 +1,181 @@
+"""Lecture 03: the math steps of DQN and its extensions, against hand-computed cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from rlcourse.algos.dqn import (
+    DQNConfig,
+    NStepWindow,
+    categorical_projection,
+    discounted_reward_sum,
+    double_dqn_target,
+    dueling_aggregate,
+    n_step_return,
+    td_target,
+)
+from rlcourse.blocks.q_networks import NoisyLinear, QNetwork, nature_cnn_body
+from rlcourse.blocks.schedules import linear_schedule
+
+T = torch.tensor
+
+
+def test_td_target_stops_only_at_termination():
+    r = T([1.0, 1.0, 1.0, 0.0])
+    q_next_max = T([10.0, 10.0, 10.0, -2.0])
+    terminated = T([False, True, False, False])  # entry 2 is a time-limit truncation: not terminal
+    y = td_target(r, q_next_max, 0.9, terminated)
+    torch.testing.assert_close(y, T([1 + 0.9 * 10, 1.0, 1 + 0.9 * 10, 0.9 * -2]))
+
+
+def test_td_target_takes_per_sample_discounts_and_numpy():
+    y = td_target(np.array([1.0, 2.0]), np.array([4.0, 4.0]), np.array([0.5, 0.25]), np.array([False, False]))
+    np.testing.assert_allclose(y, [3.0, 3.0])
+
+
+def test_double_dqn_target_selects_with_online_and_evaluates_with_target():
+    q_next_online = T([[1.0, 2.0, 0.0], [5.0, 1.0, 1.0]])  # picks a* = 1, then a* = 0
+    q_next_targ = T([[9.0, 3.0, 7.0], [-1.0, 8.0, 8.0]])  # plain DQN would take 9 and 8
+    y = double_dqn_target(T([0.0, 1.0]), q_next_online, q_next_targ, 0.5, T([False, False]))
+    torch.testing.assert_close(y, T([0.5 * 3.0, 1.0 + 0.5 * -1.0]))
+    y_term = double_dqn_target(T([0.0, 1.0]), q_next_online, q_next_targ, 0.5, T([True, True]))
+    torch.testing.assert_close(y_term, T([0.0, 1.0]))
+
+
+def test_n_step_return_hand_computed_with_an_end_in_the_window():
+    gamma = 0.5
+    r = [1.0, 2.0, 4.0]
+    v_next = [10.0, 20.0, 40.0]
+    no_end = [False, False, False]
+    # No end: 1 + 0.5 * 2 + 0.25 * 4 + 0.125 * 40 = 8.
+    assert n_step_return(r, no_end, no_end, v_next, gamma) == pytest.approx(8.0)
+    # Terminated at the 2nd step: 1 + 0.5 * 2 and nothing after = 2.
+    assert n_step_return(r, [False, True, False], no_end, v_next, gamma) == pytest.approx(2.0)
+    # Truncated at the 2nd step: 1 + 0.5 * 2 + 0.25 * v(s_{t+2}) = 2 + 0.25 * 20 = 7.
+    assert n_step_return(r, no_end, [False, True, False], v_next, gamma) == pytest.approx(7.0)
+    # n = 1 is the one-step target.
+    assert n_step_return([1.0], [False], [False], [10.0], 0.9) == pytest.approx(10.0)
+    with pytest.raises(ValueError):
+        n_step_return(r, no_end, no_end, [1.0], gamma)
+
+
+def test_discounted_reward_sum_cuts_at_first_end():
+    assert discounted_reward_sum([1.0, 1.0, 1.0], [False, False, False], 0.5) == (1.75, 3)
+    assert discounted_reward_sum([1.0, 1.0, 1.0], [True, False, True], 0.5) == (1.0, 1)
+
+
+def test_n_step_window_emits_shorter_windows_at_episode_end():
+    w = NStepWindow(n=3, gamma=0.5)
+    o = [np.array([float(i)]) for i in range(5)]
+    assert w.push(o[0], 0, 1.0, o[1], False, False) == []
+    assert w.push(o[1], 1, 2.0, o[2], False, False) == []
+    (first,) = w.push(o[2], 0, 4.0, o[3], False, False)
+    assert first[0] is o[0] and first[1] == 0 and first[2] == pytest.approx(1 + 1 + 1) and first[3] is o[3]
+    assert first[6] == 3
+    out = w.push(o[3], 1, 8.0, o[4], False, True)  # truncated: flush everything still waiting
+    assert [(x[2], x[6], x[5]) for x in out] == [(2 + 2 + 2, 3, True), (4 + 4, 2, True), (8.0, 1, True)]
+    assert all(x[3] is o[4] for x in out) and not w.window
+
+
+def test_dueling_aggregate_hand_computed():
+    v = T([[1.0], [0.0]])
+    a = T([[2.0, 0.0, 1.0], [3.0, 3.0, 3.0]])
+    q = dueling_aggregate(v, a)
+    torch.testing.assert_close(q, T([[2.0, 0.0, 1.0], [0.0, 0.0, 0.0]]))
+    torch.testing.assert_close(q.mean(dim=1, keepdim=True), v)  # V is the mean of Q over actions
+    with pytest.raises(ValueError):
+        dueling_aggregate(T([[1.0, 2.0]]), a[:1])
+
+
+def test_categorical_projection_hand_computed():
+    z = torch.linspace(0.0, 4.0, 5)  # atoms 0, 1, 2, 3, 4
+    p = T([[0.0, 1.0, 0.0, 0.0, 0.0]])  # all mass on z = 1
+    # r = 0.5, gamma = 1: mass moves to 1.5, split half-half between atoms 1 and 2.
+    m = categorical_projection(p, T([0.5]), 1.0, T([False]), z)
+    torch.testing.assert_close(m, T([[0.0, 0.5, 0.5, 0.0, 0.0]]))
+    # Exactly on an atom: r = 1 moves z = 1 onto atom 2.
+    m = categorical_projection(p, T([1.0]), 1.0, T([False]), z)
+    torch.testing.assert_close(m, T([[0.0, 0.0, 1.0, 0.0, 0.0]]))
+    # Terminal: all mass at r = 3.25 whatever p was: 0.75 on atom 3, 0.25 on atom 4.
+    m = categorical_projection(T([[0.2, 0.2, 0.2, 0.2, 0.2]]), T([3.25]), 0.9, T([True]), z)
+    torch.testing.assert_close(m, T([[0.0, 0.0, 0.0, 0.75, 0.25]]))
+    # Beyond v_max: clipped onto the last atom.
+    m = categorical_projection(p, T([10.0]), 1.0, T([False]), z)
+    torch.testing.assert_close(m, T([[0.0, 0.0, 0.0, 0.0, 1.0]]))
+
+
+def test_categorical_projection_preserves_mass_and_maps_the_mean():
+    g = torch.Generator().manual_seed(0)
+    z = torch.linspace(-10.0, 10.0, 51)
+    # Distributions concentrated in the middle, so that r + gamma z stays inside the support.
+    logits = torch.randn(64, 51, generator=g) - 0.05 * (z**2)
+    p = logits.softmax(dim=-1)
+    r = torch.rand(64, generator=g) * 2 - 1
+    gamma = 0.9
+    m = categorical_projection(p, r, gamma, torch.zeros(64, dtype=torch.bool), z)
+    torch.testing.assert_close(m.sum(dim=1), torch.ones(64))
+    assert (m >= 0).all()
+    torch.testing.assert_close((m * z).sum(dim=1), r + gamma * (p * z).sum(dim=1), atol=1e-4, rtol=0)
+
+
+def test_noisy_linear_shapes_and_resampled_noise():
+    torch.manual_seed(0)
+    layer = NoisyLinear(3, 5)
+    x = torch.randn(7, 3)
+    y1 = layer(x)
+    assert y1.shape == (7, 5)
+    eps_w = layer.eps_w.clone()
+    torch.testing.assert_close(layer(x), y1)  # the same noise until it is resampled
+    layer.reset_noise()
+    assert not torch.equal(layer.eps_w, eps_w)
+    assert not torch.allclose(layer(x), y1)
+    # Factorized: eps_w is the outer product f(eps_out) f(eps_in)^T, so it has rank 1.
+    assert torch.linalg.matrix_rank(layer.eps_w) == 1
+    ratio = layer.eps_w / layer.eps_b[:, None]  # every row is f(eps_in): eps_b = f(eps_out)
+    torch.testing.assert_close(ratio, ratio[:1].expand_as(ratio))
+    layer.eval()  # greedy: the mean weights only
+    torch.testing.assert_close(layer(x), x @ layer.mu_w.T + layer.mu_b)
+    # Gradients reach both the means and the noise scales.
+    layer.train()
+    layer(x).sum().backward()
+    assert layer.mu_w.grad is not None and layer.sigma_w.grad.abs().sum() > 0
+
+
+def test_q_network_output_shapes():
+    obs = torch.randn(8, 4)
+    assert QNetwork(torch.nn.Identity(), 4, (16,), 3)(obs).shape == (8, 3)
+    assert QNetwork(torch.nn.Identity(), 4, (16,), 3, dueling=True, noisy=True)(obs).shape == (8, 3)
+    assert QNetwork(torch.nn.Identity(), 4, (16, 16), 3, dueling=True, n_atoms=11)(obs).shape == (8, 3, 11)
+    noisy = QNetwork(torch.nn.Identity(), 4, (16,), 3, noisy=True)
+    assert sum(isinstance(m, NoisyLinear) for m in noisy.modules()) == 2  # torso and head
+
+
+def test_nature_cnn_shapes():
+    body = nature_cnn_body(4)
+    frames = torch.randint(0, 256, (2, 4, 84, 84), dtype=torch.uint8)
+    assert body(frames).shape == (2, 3136)  # 64 * 7 * 7
+    q = QNetwork(body, 3136, (512,), 6)
+    assert q(frames).shape == (2, 6)
+
+
+def test_linear_schedule_and_config_derived_values():
+    assert linear_schedule(1.0, 0.0, 4, 1) == pytest.approx(0.75)
+    assert linear_schedule(1.0, 0.0, 0, 0) == 0.0
+    config = DQNConfig(eps_start=1.0, eps_end=0.1, eps_decay_steps=100, total_steps=1000, per_beta0=0.4)
+    assert config.eps(50) == pytest.approx(0.55) and config.eps(10_000) == pytest.approx(0.1)
+    assert config.beta(500) == pytest.approx(0.7) and config.beta(1000) == 1.0
+    assert DQNConfig(noisy=True).eps(0) == 0.0
+    assert DQNConfig(n_atoms=5, v_min=0.0, v_max=4.0).support.tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]
+    rainbow = DQNConfig.cartpole().with_rainbow()
+    assert rainbow.double and rainbow.dueling and rainbow.prioritized and rainbow.noisy
+    assert rainbow.distributional and rainbow.n_step == 3
+
+
+@pytest.mark.parametrize(
+    "bad", [dict(gamma=1.5), dict(tau=0.0), dict(n_step=0), dict(network="resnet"), dict(v_min=1, v_max=0)]
+)
+def test_config_rejects_bad_values(bad):
+    with pytest.raises(ValueError, match="invalid DQNConfig"):
+        DQNConfig(**bad)
