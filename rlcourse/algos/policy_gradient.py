@@ -281,6 +281,18 @@ def collect_episodes(
 
     All copies step together; a copy whose episode has ended keeps stepping (its data is
     masked out) until the last one ends, so the batch holds N whole episodes.
+
+    Args:
+        env: N copies of the task (Gymnasium's NEXT_STEP autoreset); reset here, unseeded,
+            so that its generator carries on from the seeded first reset.
+        pi_net: the policy network, observation -> logits.
+        v_net: the value network, used only to bootstrap at truncation (may be None).
+        gamma: discount factor of the reward-to-go.
+        bootstrap_truncated: add gamma v(S_T) to the last reward of a truncated episode.
+        rng: draws the actions.
+
+    Returns:
+        The :class:`EpisodeBatch`.
     """
     n = env.num_envs
     obs, _ = env.reset()
@@ -343,7 +355,16 @@ def reinforce_update(
     v_iters: int,
     loss_fn: LossFn = reinforce_loss,
 ) -> None:
-    """One REINFORCE step on pi_theta, then ``v_iters`` regression steps of v_phi toward G_t."""
+    """One REINFORCE step on pi_theta, then ``v_iters`` regression steps of v_phi toward G_t.
+
+    Args:
+        batch: the episodes collected with the current pi_theta.
+        pi_net, v_net: the policy and value networks (``v_net`` None: no baseline).
+        pi_opt, v_opt: their optimisers.
+        v_iters: full-batch steps on the value loss mean (G_t - v_phi(S_t))^2.
+        loss_fn: the surrogate, called as ``loss_fn(logp, ret)`` or ``loss_fn(logp, ret, b)``;
+            with the default, the gradient is averaged over the batch's steps.
+    """
     logp = torch.log_softmax(pi_net(batch.obs), dim=-1).gather(-1, batch.act[:, None]).squeeze(-1)
     if v_net is None:
         loss = loss_fn(logp, batch.ret)
