@@ -184,7 +184,9 @@ GAUSSIAN_LOG_PROB = Exercise(
 
 def _run_loss(fn: Callable[..., Any], inputs: dict[str, Any]) -> tuple[np.ndarray, ...]:
     """The loss, and its gradients w.r.t. logp, ret and b (those of ret and b must be zero)."""
-    logp, ret = (torch.tensor(np.asarray(inputs[k], dtype=np.float64), requires_grad=True) for k in ("logp", "ret"))
+    logp, ret = (
+        torch.tensor(np.asarray(inputs[k], dtype=np.float64), requires_grad=True) for k in ("logp", "ret")
+    )
     b = inputs["b"]
     b = None if b is None else torch.tensor(np.asarray(b, dtype=np.float64), requires_grad=True)
     loss = fn(logp, ret, b, inputs["n_episodes"])
