@@ -8,6 +8,7 @@ import torch
 
 import rlcourse.envs.constant_reward as constant_reward
 from rlcourse.algos.dqn import DQNConfig, train_dqn
+from rlcourse.algos.dqn_experiments import train_until_solved
 from rlcourse.blocks.vector_evaluation import evaluate_batched
 
 TINY = dict(
@@ -36,13 +37,15 @@ def test_time_limit_only_env_is_learned_as_infinite_horizon(extension):
     np.testing.assert_allclose(q, [10.0, 10.0], atol=0.5)
 
 
-def test_dqn_learns_cartpole_quickly():
-    config = DQNConfig.cartpole(total_steps=12_000)
-    result = train_dqn("CartPole-v1", config, seed=0)
-    assert result.env_steps == 12_000 and result.episode_ends[-1] <= 12_000
+def test_dqn_solves_cartpole_quickly():
+    # The preset solved every seed of 0..4 within 20,000 steps when it was tuned; seed 2 at 14,000.
+    run = train_until_solved("CartPole-v1", DQNConfig.cartpole(total_steps=24_000), seed=2, threshold=475.0)
+    result = run.result
     assert result.episode_lengths.sum() == pytest.approx(result.episode_returns.sum())  # +1 per step
-    greedy = evaluate_batched("CartPole-v1", result.agent.greedy_actions, 10, seed=123)
-    assert greedy.mean() > 150, greedy  # a random policy averages about 22
+    assert result.episode_ends[-1] <= result.env_steps
+    assert run.solved, run.eval_returns
+    greedy = evaluate_batched("CartPole-v1", result.agent.greedy_actions, 20, seed=123)
+    assert greedy.mean() > 400, greedy  # a random policy averages about 22
 
 
 def test_callback_contract_and_early_stop_and_determinism():
@@ -72,7 +75,8 @@ def test_every_extension_and_rainbow_runs():
         dict(tau=0.01),
     ]:
         assert train_dqn("CartPole-v1", DQNConfig.cartpole(**{**base.__dict__, **extra}), seed=0).updates > 0
-    assert train_dqn("CartPole-v1", base.with_rainbow(), seed=0).updates == (600 - 200) // base.train_freq + 1
+    phases = sum(1 for t in range(1, 601) if t >= 200 and t % base.train_freq == 0)
+    assert train_dqn("CartPole-v1", base.with_rainbow(), seed=0).updates == phases * base.gradient_steps
 
 
 def test_target_fn_replaces_the_target():

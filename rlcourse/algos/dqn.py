@@ -172,19 +172,26 @@ class DQNConfig:
 
     @classmethod
     def cartpole(cls, **overrides: Any) -> DQNConfig:
-        """A DQN that solves CartPole-v1 in a few seconds (tuned on this course's laptops)."""
+        """A DQN that solves CartPole-v1 in a few seconds on a laptop CPU.
+
+        The replay ratio of rl-baselines3-zoo's tuned DQN (one gradient step per two env
+        steps), done in phases of 32 steps with the target copied after each phase; the
+        squared loss, since Huber's capped gradient learns CartPole's Q-scale of about
+        1 / (1 - gamma) = 100 slowly.
+        """
         settings: dict[str, Any] = dict(
             total_steps=50_000,
-            lr=1e-3,
+            lr=2.3e-3,
             batch_size=64,
             buffer_size=50_000,
             learning_starts=1_000,
-            train_freq=2,
-            gradient_steps=1,
-            target_update_every=250,
+            train_freq=64,
+            gradient_steps=32,
+            target_update_every=32,
             eps_decay_steps=8_000,
-            eps_end=0.02,
+            eps_end=0.04,
             hidden=(64, 64),
+            huber=False,
             v_min=0.0,
             v_max=100.0,
         )

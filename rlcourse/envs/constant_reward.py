@@ -28,6 +28,7 @@ import gymnasium as gym
 import numpy as np
 
 ENV_ID = "rlcourse/ConstantReward-v0"
+DONE_BUG_ENV_ID = "rlcourse/ConstantRewardDoneBug-v0"
 
 
 class ConstantRewardEnv(gym.Env):
@@ -44,5 +45,22 @@ class ConstantRewardEnv(gym.Env):
         return np.ones(1, dtype=np.float32), 1.0, False, False, {}
 
 
+class TruncationAsTermination(gym.Wrapper):
+    """Reports every truncation as a termination too: the pre-1.0 ``done`` flag's bug.
+
+    Kept only to show what the bug does to a learner (lecture 03); never use it.
+    """
+
+    def step(self, action: int):
+        obs, r, terminated, truncated, info = self.env.step(action)
+        return obs, r, terminated or truncated, truncated, info
+
+
+def _make_done_bug_env() -> gym.Env:
+    return TruncationAsTermination(gym.wrappers.TimeLimit(ConstantRewardEnv(), max_episode_steps=10))
+
+
 if ENV_ID not in gym.registry:
     gym.register(ENV_ID, entry_point=ConstantRewardEnv, max_episode_steps=10)
+if DONE_BUG_ENV_ID not in gym.registry:
+    gym.register(DONE_BUG_ENV_ID, entry_point=_make_done_bug_env)
