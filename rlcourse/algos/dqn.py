@@ -120,7 +120,8 @@ class DQNConfig:
     n_step: int = 1
     """n of the n-step return (1 = one-step Q-learning; Rainbow: 3)."""
     noisy: bool = False
-    """Noisy linear layers (factorized Gaussian) for exploration; epsilon is then 0."""
+    """Noisy linear layers (factorized Gaussian) for exploration, redrawn for every action and
+    update; epsilon is then 0."""
     noisy_sigma0: float = 0.5
     """Initial noise scale sigma_0 of the noisy layers (paper: 0.5)."""
     distributional: bool = False
@@ -447,9 +448,11 @@ class Agent:
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, eps: float, rng: np.random.Generator) -> int:
-        """Epsilon-greedy on the current network (with its current noise, if noisy)."""
+        """Epsilon-greedy on the current network; with noisy layers, on a fresh draw of the noise."""
         if rng.random() < eps:
             return int(rng.integers(self.n_actions))
+        if self.config.noisy:  # the noise is the exploration: a new draw for every action
+            self.q.reset_noise()
         return int(self.q_values(torch.as_tensor(obs)[None]).argmax())
 
 
@@ -626,6 +629,7 @@ def _train(
     q_targ.load_state_dict(agent.q.state_dict())
     q_targ.requires_grad_(False)
     opt = torch.optim.Adam(agent.q.parameters(), lr=config.lr, fused=True)  # fused: faster on CPU
+    online_params, targ_params = list(agent.q.parameters()), list(q_targ.parameters())
     if config.prioritized:
         buffer = PrioritizedReplayBuffer(
             config.buffer_size, obs_space.shape, config.per_alpha, config.per_eps, obs_space.dtype
@@ -658,8 +662,7 @@ def _train(
                 updates += 1
                 if config.tau < 1.0:  # Polyak averaging: theta^- <- tau theta + (1 - tau) theta^-
                     with torch.no_grad():
-                        for p_targ, p in zip(q_targ.parameters(), agent.q.parameters(), strict=True):
-                            p_targ.lerp_(p, config.tau)
+                        torch._foreach_lerp_(targ_params, online_params, config.tau)
                 elif updates % config.target_update_every == 0:  # hard copy every C steps
                     q_targ.load_state_dict(agent.q.state_dict())
 
@@ -705,7 +708,7 @@ def _gradient_step(
     opt.zero_grad(set_to_none=True)
     loss.backward()
     if config.max_grad_norm is not None:
-        nn.utils.clip_grad_norm_(agent.q.parameters(), config.max_grad_norm, foreach=True)
+        nn.utils.clip_grad_norm_(opt.param_groups[0]["params"], config.max_grad_norm, foreach=True)
     opt.step()
     if config.prioritized:
         buffer.update_priorities(sample["idx"], td_error.numpy())

@@ -158,6 +158,7 @@ class QNetwork(nn.Module):
         self.head_v = nn.Linear(width, n_atoms) if dueling else None
         if noisy:
             _make_noisy(self, sigma0)
+        self.noisy_layers = [m for m in self.modules() if isinstance(m, NoisyLinear)]
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         h = self.torso(self.body(obs))
@@ -171,9 +172,8 @@ class QNetwork(nn.Module):
 
     def reset_noise(self) -> None:
         """Redraw the noise of every noisy layer (a no-op without them)."""
-        for m in self.modules():
-            if isinstance(m, NoisyLinear):
-                m.reset_noise()
+        for m in self.noisy_layers:
+            m.reset_noise()
 
 
 def _make_noisy(module: nn.Module, sigma0: float) -> None:

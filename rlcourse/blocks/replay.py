@@ -126,6 +126,18 @@ class SumTree:
 
     def update(self, i: int | np.ndarray, p: float | np.ndarray) -> None:
         """Set the priority of leaf ``i`` to ``p`` (arrays: many leaves at once) and fix the sums."""
+        if np.ndim(i) == 0 and np.ndim(p) == 0:  # one leaf (every env step): a plain loop is cheapest
+            if not 0 <= i < self.capacity:
+                raise IndexError(f"leaf index out of range [0, {self.capacity}): {i}")
+            if not (p >= 0 and np.isfinite(p)):
+                raise ValueError(f"priorities must be finite and >= 0; got {p}")
+            node = self.size + int(i)
+            self.nodes[node] = p
+            node >>= 1
+            while node >= 1:
+                self.nodes[node] = self.nodes[2 * node] + self.nodes[2 * node + 1]
+                node >>= 1
+            return
         i, p = np.atleast_1d(np.asarray(i, dtype=np.int64)), np.atleast_1d(np.asarray(p, dtype=np.float64))
         if i.shape != p.shape:
             raise ValueError(f"i and p must have the same shape; got {i.shape} and {p.shape}")
@@ -136,7 +148,8 @@ class SumTree:
         node = self.size + i
         self.nodes[node] = p  # with repeated leaves, the last write wins
         for _ in range(self.depth):
-            node = np.unique(node >> 1)
+            node = node >> 1
+            # A parent listed twice gets the same sum twice: no need to deduplicate.
             self.nodes[node] = self.nodes[2 * node] + self.nodes[2 * node + 1]
 
     def find(self, u: float | np.ndarray) -> int | np.ndarray:
