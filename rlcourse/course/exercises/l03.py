@@ -150,109 +150,123 @@ DOUBLE_DQN_TARGET = Exercise(
 )
 
 
-def _run_sum_tree(cls: Callable[..., Any], inputs: dict[str, Any]) -> list[Any]:
-    """Build ``cls(capacity)``, apply the operations, return what ``total`` and ``find`` said."""
-    tree = cls(inputs["capacity"])
-    out: list[Any] = []
-    for op in inputs["ops"]:
-        if op[0] == "update":
-            tree.update(int(op[1]), float(op[2]))
-        elif op[0] == "total":
-            out.append(float(tree.total()))
-        else:
-            out.append(int(tree.find(float(op[1]))))
-    return out
+def _tree_of(nodes: np.ndarray) -> SumTree:
+    """A :class:`SumTree` holding ``nodes`` (``2 * size`` entries, size a power of two)."""
+    nodes = np.asarray(nodes, dtype=np.float64)
+    size = len(nodes) // 2
+    if len(nodes) != 2 * size or size < 1 or size & (size - 1):
+        raise ValueError(f"nodes must have 2 * size entries with size a power of two; got {len(nodes)}")
+    tree = SumTree(size)
+    tree.nodes[:] = nodes
+    return tree
 
 
-def _tree_cases(rng: np.random.Generator) -> list[Case]:
+def sum_tree_update(nodes: np.ndarray, i: int, p: float) -> np.ndarray:
+    """Reference: :meth:`SumTree.update` on the array layout of the exercise; returns new nodes."""
+    tree = _tree_of(nodes)
+    tree.update(i, p)
+    return tree.nodes
+
+
+def sum_tree_find(nodes: np.ndarray, u: float) -> int:
+    """Reference: :meth:`SumTree.find` on the array layout of the exercise."""
+    return int(_tree_of(nodes).find(u))
+
+
+def _nodes(p: list[float]) -> np.ndarray:
+    """The node array of a sum tree whose leaves hold ``p`` (padded with zeros to a power of two)."""
+    tree = SumTree(len(p))
+    tree.update(np.arange(len(p)), np.asarray(p, dtype=np.float64))
+    return tree.nodes.copy()
+
+
+def _update_cases(rng: np.random.Generator) -> list[Case]:
     cases = []
     for _ in range(6):
-        capacity = int(rng.integers(1, 12))
-        ops: list[tuple[Any, ...]] = []
-        p = np.zeros(capacity)
-        for _ in range(int(rng.integers(3, 15))):
-            i = int(rng.integers(capacity))
-            p[i] = float(np.round(rng.uniform(0.1, 5.0), 3))
-            ops.append(("update", i, p[i]))
-            ops.append(("total",))
-            for u in rng.uniform(0, 0.999 * p.sum(), size=2):  # away from the rounding at the total
-                ops.append(("find", float(u)))
+        n = int(rng.integers(1, 12))
+        p = np.round(rng.uniform(0.0, 5.0, size=n), 3)
         cases.append(
             Case(
-                f"random updates and finds, capacity {capacity}",
-                dict(capacity=capacity, ops=ops),
-                "After each update the total is the sum of all priorities; find(u) returns the leaf "
-                "where the running sum of priorities first exceeds u.",
+                f"random tree with {n} priorities",
+                dict(nodes=_nodes(list(p)), i=int(rng.integers(n)), p=float(np.round(rng.uniform(0, 5), 3))),
+                "Set leaf i (node size + i), then recompute every node on the path to the root "
+                "as the sum of its two children.",
             )
         )
     return cases
 
 
-SUM_TREE = Exercise(
-    id="l03.SumTree",
-    points=3,
-    reference=SumTree,
+def _find_cases(rng: np.random.Generator) -> list[Case]:
+    cases = []
+    for _ in range(6):
+        n = int(rng.integers(1, 12))
+        p = np.round(rng.uniform(0.0, 5.0, size=n), 3)
+        p[rng.integers(n)] += 0.5  # at least one positive priority
+        nodes = _nodes(list(p))
+        cases.append(
+            Case(
+                f"random tree with {n} priorities",
+                dict(nodes=nodes, u=float(rng.uniform(0, 0.999 * nodes[1]))),
+                "Walk down from the root: left if u < left child's sum, else subtract it and go right.",
+            )
+        )
+    return cases
+
+
+SUM_TREE_UPDATE = Exercise(
+    id="l03.sum_tree_update",
+    points=1.5,
+    reference=sum_tree_update,
+    cases=(
+        Case(
+            "four leaves, change one",
+            dict(nodes=_nodes([1.0, 3.0, 0.0, 2.0]), i=2, p=4.0),
+            "Before: nodes = [0, 6, 4, 2, 1, 3, 0, 2]. Leaf 2 is node 4 + 2 = 6; set it to 4, then "
+            "node 3 = nodes[6] + nodes[7] = 6 and the root nodes[1] = nodes[2] + nodes[3] = 10.",
+        ),
+        Case(
+            "an empty tree of eight leaves",
+            dict(nodes=np.zeros(16), i=5, p=1.5),
+            "Leaf 5 is node 8 + 5 = 13; its ancestors are nodes 6, 3 and 1, which all become 1.5.",
+        ),
+        Case(
+            "one leaf: the root is the leaf",
+            dict(nodes=np.array([0.0, 0.7]), i=0, p=0.2),
+            "With size 1, leaf 0 is node 1, the root. Return a new array; do not change the input.",
+        ),
+    ),
+    hidden_cases=_update_cases,
+)
+
+SUM_TREE_FIND = Exercise(
+    id="l03.sum_tree_find",
+    points=1.5,
+    reference=sum_tree_find,
     cases=(
         Case(
             "four leaves, hand-computed",
-            dict(
-                capacity=4,
-                ops=[
-                    ("update", 0, 1.0),
-                    ("update", 1, 3.0),
-                    ("update", 3, 2.0),
-                    ("total",),
-                    ("find", 0.5),
-                    ("find", 1.0),
-                    ("find", 3.9),
-                    ("find", 4.0),
-                    ("find", 5.9),
-                ],
-            ),
-            "Priorities [1, 3, 0, 2]: total 6; u in [0, 1) -> 0, [1, 4) -> 1, [4, 6) -> 3. "
-            "Leaf 2 has priority 0 and must never be found. Go right when u >= the left sum.",
+            dict(nodes=_nodes([1.0, 3.0, 0.0, 2.0]), u=3.9),
+            "Priorities [1, 3, 0, 2]: u in [0, 1) -> 0, [1, 4) -> 1, [4, 6) -> 3. At the root, "
+            "3.9 < 4 (the left sum): go left; then 3.9 >= 1: subtract 1 and go right, to leaf 1.",
         ),
         Case(
-            "changing a priority updates the sums above it",
-            dict(
-                capacity=4,
-                ops=[
-                    ("update", 0, 1.0),
-                    ("update", 1, 1.0),
-                    ("update", 2, 1.0),
-                    ("update", 3, 1.0),
-                    ("total",),
-                    ("update", 1, 5.0),
-                    ("total",),
-                    ("find", 1.5),
-                    ("find", 6.5),
-                ],
-            ),
-            "After setting leaf 1 to 5 the total is 8, and u = 1.5 falls into leaf 1's [1, 6).",
+            "a leaf of priority 0 is never found",
+            dict(nodes=_nodes([1.0, 3.0, 0.0, 2.0]), u=4.0),
+            "u = 4.0 is exactly the left subtree's sum: go right (u >= left), and at node 3 the left "
+            "child (leaf 2) holds 0, so go right again: leaf 3.",
         ),
         Case(
-            "a capacity that is not a power of two",
-            dict(
-                capacity=5,
-                ops=[
-                    ("update", 4, 2.0),
-                    ("update", 0, 1.0),
-                    ("total",),
-                    ("find", 0.99),
-                    ("find", 1.0),
-                    ("find", 2.5),
-                ],
-            ),
-            "Round the number of leaves up to a power of two (8); the extra leaves hold 0.",
+            "eight leaves, the first one",
+            dict(nodes=_nodes([0.5, 0.5, 1.0, 1.0, 2.0, 0.0, 0.0, 3.0]), u=0.25),
+            "Keep going left while u is below the left child's sum. Return an int leaf index (0-based).",
         ),
         Case(
-            "one leaf",
-            dict(capacity=1, ops=[("update", 0, 0.7), ("total",), ("find", 0.3)]),
-            "With a single leaf, the root is the leaf.",
+            "eight leaves, the last one",
+            dict(nodes=_nodes([0.5, 0.5, 1.0, 1.0, 2.0, 0.0, 0.0, 3.0]), u=7.5),
+            "The total is 8; u = 7.5 falls into the last leaf's interval [5, 8).",
         ),
     ),
-    hidden_cases=_tree_cases,
-    run=_run_sum_tree,
+    hidden_cases=_find_cases,
 )
 
 
@@ -383,4 +397,4 @@ DUELING_AGGREGATE = Exercise(
     run=_run_dueling,
 )
 
-EXERCISES = [TD_TARGET, DOUBLE_DQN_TARGET, SUM_TREE, N_STEP_RETURN, DUELING_AGGREGATE]
+EXERCISES = [TD_TARGET, DOUBLE_DQN_TARGET, SUM_TREE_UPDATE, SUM_TREE_FIND, N_STEP_RETURN, DUELING_AGGREGATE]
