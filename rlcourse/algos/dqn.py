@@ -486,10 +486,9 @@ def dqn_loss(
     """
     config = agent.config
     q, a = agent.q, batch["action"]
-    rows = torch.arange(a.shape[0])
     if config.distributional:
-        logits = q(batch["obs"])  # (B, A, N)
-        logp = logits.gather(1, a.view(-1, 1, 1).expand(-1, 1, logits.shape[-1])).squeeze(1).log_softmax(-1)
+        rows = torch.arange(a.shape[0])
+        logp = q(batch["obs"])[rows, a].log_softmax(dim=-1)  # log p_i(s, a), (B, N)
         with torch.no_grad():  # semi-gradient: the target is a constant
             p_next = q_targ(batch["next_obs"]).softmax(dim=-1)  # (B, A, N)
             selector = q if config.double else q_targ
