@@ -117,6 +117,12 @@ def test_build_tags_the_cells_that_use_a_stub_and_what_they_compute():
     assert "### BEGIN SOLUTION" in nb.cells[1].source, "the source notebook is left unchanged"
 
 
+def test_build_tags_cells_that_use_a_class_whose_method_is_stubbed():
+    cls = "class Tree:\n    def add(self, x):\n        ### BEGIN SOLUTION\n        return x\n        ### END SOLUTION\n"
+    out = build.build_exercise(_notebook(cls, "check('x', Tree)", "t = Tree()"), "99_test.ipynb")
+    assert [c.metadata.get("tags", []) for c in out.cells] == [[], ["raises-exception"], ["raises-exception"]]
+
+
 def test_build_rejects_malformed_markers():
     with pytest.raises(build.BuildError, match="has no '### END SOLUTION'"):
         build.strip_solutions("def f():\n    ### BEGIN SOLUTION\n    return 1\n")

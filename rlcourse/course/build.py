@@ -42,8 +42,9 @@ def strip_solutions(source: str, where: str = "cell") -> tuple[str, list[str | N
     """Replace each solution block in ``source`` with a stub.
 
     Returns:
-        The new source, and for each block the name of the function that encloses it
-        (``None`` for a block at the top level of the cell).
+        The new source, and the names of what encloses each block: its innermost function
+        (``None`` for a block at the top level of the cell), then the top-level function or
+        class around it when that is another one (a method's class).
     """
     lines = source.split("\n")
     functions = _enclosing_functions(source)
@@ -68,6 +69,7 @@ def strip_solutions(source: str, where: str = "cell") -> tuple[str, list[str | N
             raise BuildError(f"{where}, line {i + 1}: '{BEGIN}' has no '{END}' after it")
         name = functions.get(i + 1)
         names.append(name)
+        names.extend(outer for outer in _outer_definitions(source, i + 1) if outer != name)
         what = f"`{name}`" if name else "this part"
         out.append(f'{indent}raise NotImplementedError("Write {what} here, then run the check below.")')
         i = j + 1
@@ -75,7 +77,7 @@ def strip_solutions(source: str, where: str = "cell") -> tuple[str, list[str | N
 
 
 def _enclosing_functions(source: str) -> dict[int, str]:
-    """Map each line number (1-based) to the innermost function defined around it."""
+    """Map each line number (1-based) to the innermost function or class defined around it."""
     try:
         tree = ast.parse(source)
     except SyntaxError as exc:
@@ -88,6 +90,17 @@ def _enclosing_functions(source: str) -> dict[int, str]:
                 if ln not in spans or width < spans[ln][0]:
                     spans[ln] = (width, node.name)
     return {ln: name for ln, (_, name) in spans.items()}
+
+
+def _outer_definitions(source: str, line: int) -> list[str]:
+    """The top-level functions and classes of a cell that contain ``line``: what the
+    student's code will call, e.g. the class around a method with a solution."""
+    return [
+        node.name
+        for node in ast.parse(source).body
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef)
+        and node.lineno <= line <= (node.end_lineno or node.lineno)
+    ]
 
 
 def _names(source: str) -> tuple[set[str], set[str]]:
