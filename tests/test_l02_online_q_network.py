@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from rlcourse.algos.online_q_network import OnlineQConfig, ReplayBuffer, q_learning_target, train_q_network
+from rlcourse.algos.online_q_network import OnlineQConfig, q_learning_target, train_q_network
 
 
 def test_q_learning_target_bootstraps_unless_terminated():
@@ -14,16 +14,6 @@ def test_q_learning_target_bootstraps_unless_terminated():
     terminated = torch.tensor([0.0, 1.0, 0.0])  # a truncated step is *not* terminated
     y = q_learning_target(r, q_next, terminated, gamma=0.9)
     torch.testing.assert_close(y, torch.tensor([1 + 0.9 * 5, 1.0, 0.9 * -1]))
-
-
-def test_replay_buffer_wraps_around():
-    buf = ReplayBuffer(capacity=3, obs_dim=1)
-    for i in range(5):
-        buf.add([i], i % 2, float(i), [i + 1], 0.0)
-    assert buf.size == 3
-    assert sorted(buf.r.tolist()) == [2.0, 3.0, 4.0]
-    s, a, r, s_next, term = buf.sample(np.random.default_rng(0), 8)
-    assert s.shape == (8, 1) and torch.all(s_next == s + 1)
 
 
 def test_short_runs_are_deterministic_and_record_every_step():

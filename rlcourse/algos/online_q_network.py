@@ -28,7 +28,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from rlcourse.blocks.networks import mlp
 from rlcourse.blocks.progress import progress
+from rlcourse.blocks.replay import ReplayBuffer
 
 
 @dataclass(frozen=True)
@@ -83,35 +85,7 @@ def q_learning_target(
 
 def q_network(obs_dim: int, n_actions: int, hidden: int) -> nn.Module:
     """State in, one Q-value per action out (the seed's "state-in-values-out" design)."""
-    return nn.Sequential(
-        nn.Linear(obs_dim, hidden),
-        nn.ReLU(),
-        nn.Linear(hidden, hidden),
-        nn.ReLU(),
-        nn.Linear(hidden, n_actions),
-    )
-
-
-class ReplayBuffer:
-    """A ring buffer of transitions (s, a, r, s', terminated), sampled uniformly."""
-
-    def __init__(self, capacity: int, obs_dim: int) -> None:
-        self.s = np.zeros((capacity, obs_dim), dtype=np.float32)
-        self.s_next = np.zeros((capacity, obs_dim), dtype=np.float32)
-        self.a = np.zeros(capacity, dtype=np.int64)
-        self.r = np.zeros(capacity, dtype=np.float32)
-        self.terminated = np.zeros(capacity, dtype=np.float32)
-        self.capacity, self.size, self.i = capacity, 0, 0
-
-    def add(self, s, a, r, s_next, terminated) -> None:
-        self.s[self.i], self.a[self.i], self.r[self.i] = s, a, r
-        self.s_next[self.i], self.terminated[self.i] = s_next, terminated
-        self.i = (self.i + 1) % self.capacity
-        self.size = min(self.size + 1, self.capacity)
-
-    def sample(self, rng: np.random.Generator, batch_size: int) -> tuple[torch.Tensor, ...]:
-        idx = rng.integers(self.size, size=batch_size)
-        return tuple(torch.as_tensor(x[idx]) for x in (self.s, self.a, self.r, self.s_next, self.terminated))
+    return mlp([obs_dim, hidden, hidden, n_actions], activation=nn.ReLU)
 
 
 def train_q_network(config: OnlineQConfig, seed: int) -> dict[str, np.ndarray]:
@@ -130,7 +104,7 @@ def train_q_network(config: OnlineQConfig, seed: int) -> dict[str, np.ndarray]:
     q_targ = q_network(obs_dim, n_actions, config.hidden)
     q_targ.load_state_dict(q.state_dict())
     opt = torch.optim.Adam(q.parameters(), lr=config.lr, fused=True)  # fused: faster on CPU
-    buffer = ReplayBuffer(config.buffer_size, obs_dim) if config.replay else None
+    buffer = ReplayBuffer(config.buffer_size, (obs_dim,)) if config.replay else None
 
     max_q = np.zeros(config.total_steps)
     returns, episode_end, ret = [], [], 0.0
@@ -147,8 +121,18 @@ def train_q_network(config: OnlineQConfig, seed: int) -> dict[str, np.ndarray]:
         ret += r
 
         if buffer is not None:
-            buffer.add(s, a, r, s_next, float(terminated))
-            batch = buffer.sample(rng, min(config.batch_size, buffer.size))
+            buffer.add(s, a, r, s_next, terminated, truncated)
+            b = buffer.sample(min(config.batch_size, len(buffer)), rng)
+            batch = tuple(
+                torch.as_tensor(b[k], dtype=dt)
+                for k, dt in (
+                    ("obs", torch.float32),
+                    ("action", torch.int64),
+                    ("r", torch.float32),
+                    ("next_obs", torch.float32),
+                    ("terminated", torch.float32),
+                )
+            )
         else:  # learn from this transition alone: consecutive updates are correlated
             batch = (
                 torch.as_tensor(s, dtype=torch.float32)[None],
