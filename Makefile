@@ -62,7 +62,7 @@ $(BENCH_STAMP): requirements-bench.txt $(STAMP)
 	@touch $(BENCH_STAMP)
 
 bench: setup $(BENCH_STAMP)
-	$(PY) benchmarks/run.py --seeds 5 --notebooks --suite --out bench-out
+	$(PY) benchmarks/run.py --seeds 5 --suite --out bench-out
 	$(PY) benchmarks/grading.py | tee bench-out/grading.md
 
 environment: setup

@@ -2,7 +2,7 @@
 
     make bench                                   # everything, 5 seeds
     python benchmarks/run.py --pairs dqn --seeds 5 --out bench-out
-    python benchmarks/run.py --no-agents --notebooks --suite   # only the course's times
+    python benchmarks/run.py --no-agents --suite   # only the course's times (make test)
 
 For each pair and seed, ours and the peer run alternately, each in a fresh process, on
 the same task and env-step budget. Every ``eval_every`` steps the same evaluator runs the
@@ -187,10 +187,20 @@ def notebook_times(paths: list[Path], timeout: int = 900) -> list[tuple[str, flo
     return rows
 
 
-def suite_time() -> tuple[float, int]:
+def suite_time() -> tuple[float, int, list[str]]:
+    """Run the whole `make test`; its time, exit code, and the notebook times it printed."""
     start = time.perf_counter()
     done = subprocess.run(["make", "test"], cwd=ROOT, capture_output=True, text=True)
-    return time.perf_counter() - start, done.returncode
+    seconds = time.perf_counter() - start
+    lines = done.stdout.splitlines()
+    notebook_lines = []
+    if any("notebook execution times" in line for line in lines):
+        i = next(i for i, line in enumerate(lines) if "notebook execution times" in line)
+        for line in lines[i + 1 :]:
+            if not line.strip() or line.startswith("="):
+                break
+            notebook_lines.append(line.strip())
+    return seconds, done.returncode, notebook_lines
 
 
 def machine() -> str:
@@ -257,8 +267,15 @@ def main(argv: list[str] | None = None) -> int:
         table += [f"| {p} | {t:.1f} | {s} |" for p, t, s in rows]
         sections.append("**Notebook execution times** (nbclient, one at a time)\n\n" + "\n".join(table))
     if args.suite:
-        seconds, code = suite_time()
-        sections.append(f"**`make test`**: {seconds:.0f} s (exit code {code}).")
+        seconds, code, notebook_lines = suite_time()
+        text = f"**`make test`**: {seconds:.0f} s (exit code {code}), 2 pytest workers."
+        if notebook_lines:
+            text += (
+                " Notebook times inside it (nbval, two at a time):\n\n```\n"
+                + "\n".join(notebook_lines)
+                + "\n```"
+            )
+        sections.append(text)
     report = "\n\n".join(sections) + "\n"
     (out / "report.md").write_text(report)
     print(report)
