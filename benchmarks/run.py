@@ -77,7 +77,8 @@ def run_one(pair: Pair, impl: str, seed: int, steps: int, stop_at_solve: bool) -
         "solved_cpu_s": round(solved["cpu_s"], 3) if solved else None,
         "final_greedy_return": final,
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-        "curve": curve,
+        # rounded like the totals above (rounding keeps their order: no curve time exceeds the total)
+        "curve": [(step, round(t, 3), g) for step, t, g in curve],
     }
 
 
