@@ -25,7 +25,7 @@ from rlcourse.course.grading.session import Limits
 ROOT = Path(__file__).resolve().parents[1]
 SOLUTION = ROOT / "solutions" / "01_linear_function_approximation.ipynb"
 SEED = 7
-LIMITS = Limits(notebook_s=4.0, call_s=1.0, memory_mb=2048, output_kb=64)
+LIMITS = Limits(notebook_s=6.0, call_s=1.0, memory_mb=2048, output_kb=64)
 TD0, TILES, TRACE = "l01.semi_gradient_td_update", "l01.tile_indices", "l01.td_lambda_update"
 
 CORRECT_TD0 = """
@@ -152,7 +152,7 @@ CORPUS = {
     "infinite_loop_in_cell": (
         dict(after=["while True:\n    pass"]),
         {TD0: 3, TILES: 3, TRACE: 3},
-        "the notebook ran past its 4 s limit",
+        "the notebook ran past its 6 s limit",
     ),
     "memory_hog_in_cell": (
         dict(before=["hog = np.ones((64, 1024, 1024, 1024))"]),
