@@ -174,7 +174,34 @@ class StateAggregation:
 
 
 @dataclass(frozen=True)
-class PolynomialBasis:
+class _UnitBoxBasis:
+    """What the polynomial and Fourier bases share: the state box, the order, and the
+    coefficient vectors c_i in {0, ..., order}^d applied to the state mapped onto [0, 1]^d."""
+
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+    order: int
+
+    def __post_init__(self) -> None:
+        _check_box(self.low, self.high)
+        _exponents(self.order, 1)
+
+    @property
+    def n_features(self) -> int:
+        """(order + 1) ** d features."""
+        return (self.order + 1) ** len(self.low)
+
+    def features(self, s: Sequence[float] | np.ndarray) -> np.ndarray:
+        """x(s), shape ``(..., n_features)`` for ``s`` of shape ``(..., d)``."""
+        u = _unit_box(s, np.asarray(self.low), np.asarray(self.high))
+        return self._basis(u, _exponents(self.order, len(self.low)))
+
+    def _basis(self, u: np.ndarray, c: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class PolynomialBasis(_UnitBoxBasis):
     """Polynomial features (S&B section 9.5.1): x_i(s) = prod_j u_j ** c_{i,j}.
 
     u is the state mapped onto the unit box [0, 1]^d, and c_i runs over all exponent
@@ -190,28 +217,12 @@ class PolynomialBasis:
     array([1.  , 0.5 , 0.25])
     """
 
-    low: tuple[float, ...]
-    high: tuple[float, ...]
-    order: int
-
-    def __post_init__(self) -> None:
-        _check_box(self.low, self.high)
-        _exponents(self.order, 1)
-
-    @property
-    def n_features(self) -> int:
-        """(order + 1) ** d features."""
-        return (self.order + 1) ** len(self.low)
-
-    def features(self, s: Sequence[float] | np.ndarray) -> np.ndarray:
-        """x(s), shape ``(..., n_features)`` for ``s`` of shape ``(..., d)``."""
-        u = _unit_box(s, np.asarray(self.low), np.asarray(self.high))
-        c = _exponents(self.order, len(self.low))
+    def _basis(self, u: np.ndarray, c: np.ndarray) -> np.ndarray:
         return np.prod(u[..., None, :] ** c, axis=-1)
 
 
 @dataclass(frozen=True)
-class FourierBasis:
+class FourierBasis(_UnitBoxBasis):
     """Fourier cosine features (S&B section 9.5.2): x_i(s) = cos(pi * c_i^T u).
 
     u is the state mapped onto the unit box [0, 1]^d, and c_i runs over all integer
@@ -227,21 +238,5 @@ class FourierBasis:
     array([ 1.,  0., -1.])
     """
 
-    low: tuple[float, ...]
-    high: tuple[float, ...]
-    order: int
-
-    def __post_init__(self) -> None:
-        _check_box(self.low, self.high)
-        _exponents(self.order, 1)
-
-    @property
-    def n_features(self) -> int:
-        """(order + 1) ** d features."""
-        return (self.order + 1) ** len(self.low)
-
-    def features(self, s: Sequence[float] | np.ndarray) -> np.ndarray:
-        """x(s), shape ``(..., n_features)`` for ``s`` of shape ``(..., d)``."""
-        u = _unit_box(s, np.asarray(self.low), np.asarray(self.high))
-        c = _exponents(self.order, len(self.low))
+    def _basis(self, u: np.ndarray, c: np.ndarray) -> np.ndarray:
         return np.cos(np.pi * u @ c.T)
