@@ -14,8 +14,8 @@ from typing import Any, TypeVar
 from tqdm import TqdmWarning
 
 with warnings.catch_warnings():
-    # Without ipywidgets, tqdm.auto warns and falls back to the text bar, which renders
-    # fine in Jupyter too; the warning would only clutter every notebook.
+    # ipywidgets is pinned, so Jupyter shows widget bars; in an environment without it,
+    # tqdm.auto warns and falls back to the text bar, which renders fine too.
     warnings.simplefilter("ignore", TqdmWarning)
     from tqdm.auto import tqdm
 

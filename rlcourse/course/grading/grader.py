@@ -10,6 +10,7 @@ a run that is stopped at any moment resumes where it was.
 from __future__ import annotations
 
 import csv
+import functools
 import hashlib
 import io
 import json
@@ -56,16 +57,17 @@ class GradingConfig:
 
     def fingerprint(self) -> str:
         """Changes when anything that could change a grade changes (not ``jobs``)."""
-        h = hashlib.sha256()
-        h.update(
-            json.dumps(
-                [self.lecture, self.seed, self.n_hidden, repr(self.limits), rlcourse.__version__]
-            ).encode()
-        )
-        package = Path(rlcourse.__file__).parent
-        for path in sorted((package / "course").rglob("*.py")) + sorted((package / "algos").rglob("*.py")):
-            h.update(path.read_bytes())
-        return h.hexdigest()[:16]
+        settings = [self.lecture, self.seed, self.n_hidden, repr(self.limits), _package_digest()]
+        return hashlib.sha256(json.dumps(settings).encode()).hexdigest()[:16]
+
+
+@functools.cache
+def _package_digest() -> str:
+    """A hash of the package's source: the references and their building blocks (read once)."""
+    h = hashlib.sha256(rlcourse.__version__.encode())
+    for path in sorted(Path(rlcourse.__file__).parent.rglob("*.py")):
+        h.update(path.read_bytes())
+    return h.hexdigest()
 
 
 @dataclass(frozen=True)
