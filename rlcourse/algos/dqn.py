@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -41,6 +41,7 @@ from torch import nn
 
 from rlcourse.blocks.q_networks import QNetwork, dueling_aggregate, nature_cnn_body
 from rlcourse.blocks.replay import PrioritizedReplayBuffer, ReplayBuffer
+from rlcourse.blocks.returns import discounted_reward_sum, n_step_return
 from rlcourse.blocks.schedules import linear_schedule
 from rlcourse.blocks.seeding import seed_everything
 
@@ -277,54 +278,6 @@ def double_dqn_target(r: Any, q_next_online: Any, q_next_targ: Any, gamma: Any, 
         a_star = q_next_online.argmax(dim=1)
         q_eval = q_next_targ.gather(1, a_star[:, None]).squeeze(1)
     return td_target(r, q_eval, gamma, terminated)
-
-
-def discounted_reward_sum(r: Sequence[float], done: Sequence[bool], gamma: float) -> tuple[float, int]:
-    """Sum gamma^k r_k over a window of rewards, up to and including the first episode end.
-
-    Args:
-        r: the rewards r_t, ..., r_{t+n-1} of a window of n steps.
-        done: whether the episode ended (terminated or truncated) at each of those steps.
-        gamma: the discount.
-
-    Returns:
-        (g, m): the discounted sum of the first m rewards, and m, the number of steps up
-        to the first end (n if the episode does not end in the window).
-
-    >>> discounted_reward_sum([1.0, 1.0, 1.0], [False, True, False], 0.5)
-    (1.5, 2)
-    """
-    g = 0.0
-    for k, (r_k, done_k) in enumerate(zip(r, done, strict=True)):
-        g += gamma**k * float(r_k)
-        if done_k:
-            return g, k + 1
-    return g, len(r)
-
-
-def n_step_return(r: Any, terminated: Any, truncated: Any, v_next: Any, gamma: float) -> float:
-    """The n-step target G_{t:t+n} = sum_{k<m} gamma^k r_{t+k} + gamma^m (1 - terminated) v(s_{t+m}).
-
-    The window is cut at the first episode end: m is the number of steps up to it (n if
-    there is none). After a termination nothing is bootstrapped; after a truncation the
-    value of the last state is (the task goes on; only the episode was cut).
-
-    Args:
-        r: r_t, ..., r_{t+n-1}, shape ``(n,)``.
-        terminated: terminated flag of each step, shape ``(n,)``.
-        truncated: truncated flag of each step, shape ``(n,)``.
-        v_next: the bootstrap value max_a q_targ(s_{t+k+1}, a) of the state after each
-            step, shape ``(n,)``; only entry m - 1 is used.
-        gamma: the discount.
-
-    >>> n_step_return([1.0, 1.0, 1.0], [False, False, False], [False, True, False], [4.0, 8.0, 0.0], 0.5)
-    3.5
-    """
-    r, terminated, truncated = np.asarray(r), np.asarray(terminated, bool), np.asarray(truncated, bool)
-    if not (r.shape == terminated.shape == truncated.shape == np.shape(v_next)) or r.ndim != 1:
-        raise ValueError("r, terminated, truncated and v_next must all have shape (n,)")
-    g, m = discounted_reward_sum(r, terminated | truncated, gamma)
-    return float(td_target(g, float(np.asarray(v_next)[m - 1]), gamma**m, bool(terminated[m - 1])))
 
 
 def categorical_projection(

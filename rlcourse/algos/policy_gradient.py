@@ -2,7 +2,7 @@
 
 The first half is the derivation as pure functions, in the lecture's order:
 
-1. :func:`reward_to_go`: G_t = sum_{k >= t} gamma^{k-t} R_{k+1}, within each episode;
+1. :func:`~rlcourse.blocks.returns.reward_to_go` (from the returns block): G_t = sum_{k >= t} gamma^{k-t} R_{k+1}, within each episode;
 2. the score function grad log pi(a|s) of a softmax policy (:func:`softmax_score`);
 3. the diagonal Gaussian policy: :func:`gaussian_log_prob` and :func:`gaussian_score`;
 4. :func:`reinforce_loss`, the surrogate whose gradient is the REINFORCE estimator
@@ -28,47 +28,8 @@ from torch import nn
 from rlcourse.blocks.evaluation import evaluate_policy
 from rlcourse.blocks.networks import mlp
 from rlcourse.blocks.progress import progress
+from rlcourse.blocks.returns import reward_to_go
 from rlcourse.blocks.seeding import seed_everything
-
-# ---------------------------------------------------------------------------------------
-# 1. Reward-to-go
-
-
-def reward_to_go(rew: np.ndarray, done: np.ndarray, gamma: float) -> np.ndarray:
-    """Discounted reward-to-go G_t = R_{t+1} + gamma G_{t+1}, restarting at each episode end.
-
-    Time runs along axis 0; any further axes are independent streams (e.g. one column per
-    environment). ``done[t]`` is True when step t is the last of its episode, whether it
-    ``terminated`` or was ``truncated``: either way nothing after it belongs to the same
-    episode, so G_t = R_{t+1} there. Over a truncated episode this is a *truncated* sum;
-    to bootstrap instead, add gamma v(S_T) to the last reward before calling (as
-    :func:`train_reinforce` does). A step with no episode end after it in the batch is
-    cut at the batch's end in the same way.
-
-    Args:
-        rew: rewards R_{t+1}, shape ``(T, ...)``.
-        done: episode-end flags, same shape as ``rew``.
-        gamma: discount factor in [0, 1].
-
-    Returns:
-        G_t, float64, same shape as ``rew``.
-
-    >>> reward_to_go(np.array([1.0, 1.0, 1.0, 2.0]), np.array([False, True, False, True]), 0.5)
-    array([1.5, 1. , 2. , 2. ])
-    """
-    rew = np.asarray(rew, dtype=np.float64)
-    done = np.asarray(done, dtype=bool)
-    if rew.shape != done.shape or rew.ndim == 0:
-        raise ValueError(f"rew and done must have the same shape (T, ...); got {rew.shape} and {done.shape}")
-    if not 0.0 <= gamma <= 1.0:
-        raise ValueError(f"gamma must lie in [0, 1]; got {gamma}")
-    ret = np.zeros_like(rew)
-    running = np.zeros(rew.shape[1:])
-    for t in reversed(range(rew.shape[0])):
-        running = rew[t] + gamma * np.where(done[t], 0.0, running)  # the crucial reset
-        ret[t] = running
-    return ret
-
 
 # ---------------------------------------------------------------------------------------
 # 2. The softmax policy's score function

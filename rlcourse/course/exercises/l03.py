@@ -8,9 +8,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from rlcourse.algos.dqn import double_dqn_target, n_step_return, td_target
+from rlcourse.algos.dqn import double_dqn_target, td_target
 from rlcourse.blocks.q_networks import dueling_aggregate
 from rlcourse.blocks.replay import SumTree
+from rlcourse.blocks.returns import n_step_return
 from rlcourse.course.exercise import Case, Exercise
 
 _A = np.array

@@ -8,7 +8,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from rlcourse.algos.policy_gradient import gaussian_log_prob, reinforce_loss, reward_to_go, softmax_score
+from rlcourse.algos.policy_gradient import gaussian_log_prob, reinforce_loss, softmax_score
+from rlcourse.blocks.returns import reward_to_go
 from rlcourse.course.exercise import Case, Exercise
 from rlcourse.course.values import Tolerance
 
