@@ -5,6 +5,7 @@ import pytest
 
 from rlcourse.algos import linear_prediction as lp
 from rlcourse.blocks.features import StateAggregation
+from rlcourse.blocks.returns import gae, reward_to_go
 from rlcourse.envs import random_walk as rw
 
 E = np.eye(3)  # one-hot features of three states a, b, c
@@ -18,9 +19,8 @@ def random_episode(rng, T, d):
 
 def test_sgd_update_and_returns_by_hand():
     np.testing.assert_allclose(lp.sgd_update(np.array([0.0, 1.0]), np.ones(2), 3.0, 0.5), [1, 2])
-    np.testing.assert_allclose(lp.discounted_returns(np.array([1.0, 0.0, 2.0]), 0.5), [1.5, 1, 2])
-    assert lp.n_step_return(np.array([1.0, 2.0]), 4.0, 0.5) == pytest.approx(1 + 1 + 1)
-    assert lp.n_step_return(np.array([1.0, 2.0]), 0.0, 1.0) == pytest.approx(3.0)
+    no_end = np.zeros(3, bool)
+    np.testing.assert_allclose(reward_to_go(np.array([1.0, 0.0, 2.0]), no_end, 0.5), [1.5, 1, 2])
 
 
 def test_gradient_mc_by_hand():
@@ -99,8 +99,13 @@ def test_lambda_returns_match_the_recursion_and_the_extremes():
     np.testing.assert_allclose(lp.lambda_returns(w, xs, rewards, gamma, lam), expected[:6])
     np.testing.assert_allclose(lp.lambda_returns(w, xs, rewards, gamma, 0.0), rewards + gamma * v[1:])
     np.testing.assert_allclose(
-        lp.lambda_returns(w, xs, rewards, gamma, 1.0), lp.discounted_returns(rewards, gamma)
+        lp.lambda_returns(w, xs, rewards, gamma, 1.0), reward_to_go(rewards, np.zeros(6, bool), gamma)
     )
+    # The lambda-return is GAE(lambda) + v (Schulman et al. 2016, section 3), computed by
+    # the returns block's backward recursion instead of the definition's O(T^2) sum.
+    term = np.arange(6) == 5
+    adv = gae(rewards, v[:6], v[1:], term, np.zeros(6, bool), gamma, lam)
+    np.testing.assert_allclose(lp.lambda_returns(w, xs, rewards, gamma, lam), adv + v[:6])
 
 
 def test_offline_td_lambda_by_hand():

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from rlcourse.blocks.returns import n_step_return, reward_to_go
+
 
 def semi_gradient_td_update(
     w: np.ndarray,
@@ -190,20 +192,6 @@ def sgd_update(w: np.ndarray, x: np.ndarray, U: np.ndarray | float, alpha: float
     return w + alpha * (U - _v(w, x))[..., None] * x
 
 
-def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
-    """G_t = R_{t+1} + gamma * G_{t+1} for every t, with G_T = 0; shape of ``rewards``.
-
-    >>> discounted_returns(np.array([1.0, 0.0, 2.0]), gamma=0.5)
-    array([1.5, 1. , 2. ])
-    """
-    G = np.zeros_like(rewards, dtype=np.float64)
-    acc = np.zeros(rewards.shape[:-1])
-    for t in reversed(range(rewards.shape[-1])):
-        acc = rewards[..., t] + gamma * acc
-        G[..., t] = acc
-    return G
-
-
 def gradient_mc_episode(
     w: np.ndarray, xs: np.ndarray, rewards: np.ndarray, gamma: float, alpha: float | np.ndarray
 ) -> np.ndarray:
@@ -223,7 +211,8 @@ def gradient_mc_episode(
         The weights after the episode.
     """
     T = _check_episode(xs, rewards, w)
-    G = discounted_returns(rewards, gamma)
+    rew = np.moveaxis(rewards, -1, 0)  # the returns block wants time on axis 0
+    G = np.moveaxis(reward_to_go(rew, np.zeros(rew.shape, dtype=bool), gamma), 0, -1)
     for t in range(T):
         w = sgd_update(w, xs[..., t, :], G[..., t], alpha)
     return w
@@ -245,22 +234,23 @@ def semi_gradient_td_episode(
     return w
 
 
-def n_step_return(rewards: np.ndarray, v_next: np.ndarray | float, gamma: float) -> np.ndarray | float:
-    """The n-step return G_{t:t+n} (S&B eq. 7.1 / 9.16), n = ``rewards.shape[-1]``.
+def _n_step_target(rewards: np.ndarray, v_end: np.ndarray | float | None, tau: int, n: int, gamma: float):
+    """G_{tau:tau+n} of an episode: :func:`n_step_return` on R_{tau+1}..R_{tau+n}.
 
-    G_{t:t+n} = R_{t+1} + gamma R_{t+2} + ... + gamma^{n-1} R_{t+n} + gamma^n v(S_{t+n}).
-
-    Args:
-        rewards: R_{t+1}..R_{t+n}, shape ``(..., n)``.
-        v_next: the bootstrap value v(S_{t+n}, w), shape ``(...)``; pass 0 when the
-            episode ends before t + n (then G_{t:t+n} = G_t).
-        gamma: discount factor.
-
-    >>> n_step_return(np.array([1.0, 2.0]), v_next=4.0, gamma=0.5)
-    np.float64(3.0)
+    ``v_end`` is v(S_{tau+n}), or None when the window reaches the episode's last step T
+    (the episode terminates there, so nothing is bootstrapped). ``rewards`` is
+    ``(..., T)``; the returns block wants time on axis 0.
     """
-    n = rewards.shape[-1]
-    return rewards @ gamma ** np.arange(n) + gamma**n * v_next
+    window = rewards[..., tau : tau + n]
+    runs = np.broadcast_shapes(window.shape[:-1], np.shape(v_end))  # w may broadcast against xs
+    window = np.moveaxis(np.broadcast_to(window, (*runs, window.shape[-1])), -1, 0)
+    terminated = np.zeros(window.shape, dtype=bool)
+    v_next = np.zeros(window.shape)
+    if v_end is None:
+        terminated[-1] = True
+    else:
+        v_next[-1] = v_end
+    return n_step_return(window, terminated, np.zeros_like(terminated), v_next, gamma)
 
 
 def n_step_td_episode(
@@ -289,9 +279,8 @@ def n_step_td_episode(
         raise ValueError(f"n must be >= 1; got {n}")
     for tau in range(T):
         # v(S_T) = 0: bootstrap only while tau + n is inside the episode.
-        v_next = _v(w, xs[..., tau + n, :]) if tau + n < T else 0.0
-        G = n_step_return(rewards[..., tau : tau + n], v_next, gamma)
-        w = sgd_update(w, xs[..., tau, :], G, alpha)
+        v_end = _v(w, xs[..., tau + n, :]) if tau + n < T else None
+        w = sgd_update(w, xs[..., tau, :], _n_step_target(rewards, v_end, tau, n, gamma), alpha)
     return w
 
 
@@ -319,8 +308,8 @@ def lambda_returns(
     G_lam = np.zeros(T)
     for t in range(T):
         for n in range(1, T - t):
-            G_lam[t] += (1 - lam) * lam ** (n - 1) * n_step_return(rewards[t : t + n], v[t + n], gamma)
-        G_lam[t] += lam ** (T - t - 1) * n_step_return(rewards[t:], 0.0, gamma)
+            G_lam[t] += (1 - lam) * lam ** (n - 1) * _n_step_target(rewards, v[t + n], t, n, gamma)
+        G_lam[t] += lam ** (T - t - 1) * _n_step_target(rewards, None, t, T - t, gamma)
     return G_lam
 
 
