@@ -140,27 +140,27 @@ def test_lstd_by_hand():
 
 def test_td_fixed_point_differs_from_min_ve_by_hand():
     # a -> b -> terminal deterministically, reward 1 per step: v = (2, 1). One aggregated
-    # feature for both, mu = (1/2, 1/2). Min VE: the mean, 1.5. TD: A = 1/2 (x_a (x_a - x_b)
+    # feature for both, d_pi = (1/2, 1/2). Min VE: the mean, 1.5. TD: A = 1/2 (x_a (x_a - x_b)
     # + x_b x_b) = 1/2, b = 1/2 (1 + 1) = 1, so w_TD = 2.
-    X, mu = np.ones((2, 1)), np.array([0.5, 0.5])
+    X, d_pi = np.ones((2, 1)), np.array([0.5, 0.5])
     P, r, v = np.array([[0.0, 1.0], [0.0, 0.0]]), np.ones(2), np.array([2.0, 1.0])
-    assert lp.min_value_error_weights(X, mu, v)[0] == pytest.approx(1.5)
-    assert lp.td_fixed_point(X, mu, P, r, 1.0)[0] == pytest.approx(2.0)
-    assert lp.value_error(np.array([1.5]), X, mu, v) == pytest.approx(0.25)
-    assert lp.value_error(np.array([2.0]), X, mu, v) == pytest.approx(0.5)
+    assert lp.min_value_error_weights(X, d_pi, v)[0] == pytest.approx(1.5)
+    assert lp.td_fixed_point(X, d_pi, P, r, 1.0)[0] == pytest.approx(2.0)
+    assert lp.value_error(np.array([1.5]), X, d_pi, v) == pytest.approx(0.25)
+    assert lp.value_error(np.array([2.0]), X, d_pi, v) == pytest.approx(0.5)
 
 
 def test_random_walk_fixed_points():
     P, r = rw.transition_model()
-    v, mu = rw.true_values(), rw.on_policy_distribution()
+    v, d_pi = rw.true_values(), rw.on_policy_distribution()
     X = StateAggregation(1000, 10).features(np.arange(1, 1001))
-    w_star = lp.min_value_error_weights(X, mu, v)
-    group_means = (mu * v).reshape(10, 100).sum(1) / mu.reshape(10, 100).sum(1)
+    w_star = lp.min_value_error_weights(X, d_pi, v)
+    group_means = (d_pi * v).reshape(10, 100).sum(1) / d_pi.reshape(10, 100).sum(1)
     np.testing.assert_allclose(w_star, group_means, atol=1e-12)
-    w_td = lp.td_fixed_point(X, mu, P, r, 1.0)
+    w_td = lp.td_fixed_point(X, d_pi, P, r, 1.0)
     # The expected TD update vanishes there, and TD's error exceeds the minimum.
-    np.testing.assert_allclose((X.T * mu) @ (r + P @ X @ w_td - X @ w_td), 0.0, atol=1e-12)
-    assert lp.value_error(w_td, X, mu, v) > 2 * lp.value_error(w_star, X, mu, v)
+    np.testing.assert_allclose((X.T * d_pi) @ (r + P @ X @ w_td - X @ w_td), 0.0, atol=1e-12)
+    assert lp.value_error(w_td, X, d_pi, v) > 2 * lp.value_error(w_star, X, d_pi, v)
 
 
 def test_bad_shapes_are_rejected():

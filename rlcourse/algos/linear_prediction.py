@@ -84,48 +84,49 @@ def td_lambda_update(
 
 
 # ---------------------------------------------------------------------------------------
-# The objective: the mean squared value error VE, weighted by the on-policy distribution mu
+# The objective: the mean squared value error VE, weighted by the on-policy distribution d_pi
+# (S&B write mu; the course keeps mu for the behaviour policy)
 # ---------------------------------------------------------------------------------------
 
 
-def value_error(w: np.ndarray, X: np.ndarray, mu: np.ndarray, v_pi: np.ndarray) -> float:
-    """VE(w) = sum_s mu(s) * (v_pi(s) - w^T x(s))^2 (S&B eq. 9.1).
+def value_error(w: np.ndarray, X: np.ndarray, d_pi: np.ndarray, v_pi: np.ndarray) -> float:
+    """VE(w) = sum_s d_pi(s) * (v_pi(s) - w^T x(s))^2 (S&B eq. 9.1).
 
     Args:
         w: weights, shape ``(d,)``.
         X: feature matrix, one row x(s) per state, shape ``(n_states, d)``.
-        mu: state weighting (the on-policy distribution), shape ``(n_states,)``.
+        d_pi: state weighting (the on-policy distribution), shape ``(n_states,)``.
         v_pi: true values, shape ``(n_states,)``.
     """
-    return float(mu @ (v_pi - X @ w) ** 2)
+    return float(d_pi @ (v_pi - X @ w) ** 2)
 
 
-def min_value_error_weights(X: np.ndarray, mu: np.ndarray, v_pi: np.ndarray) -> np.ndarray:
-    """The minimiser of VE: the mu-weighted least-squares projection of v_pi onto span(X).
+def min_value_error_weights(X: np.ndarray, d_pi: np.ndarray, v_pi: np.ndarray) -> np.ndarray:
+    """The minimiser of VE: the d_pi-weighted least-squares projection of v_pi onto span(X).
 
-    w* = (X^T D X)^{-1} X^T D v_pi with D = diag(mu). Gradient MC converges to it (its
+    w* = (X^T D X)^{-1} X^T D v_pi with D = diag(d_pi). Gradient MC converges to it (its
     target G_t is an unbiased sample of v_pi(S_t)). For state aggregation, w*_g is the
-    mu-weighted mean of v_pi over group g.
+    d_pi-weighted mean of v_pi over group g.
     """
-    XtD = X.T * mu
+    XtD = X.T * d_pi
     return np.linalg.solve(XtD @ X, XtD @ v_pi)
 
 
-def td_fixed_point(X: np.ndarray, mu: np.ndarray, P: np.ndarray, r: np.ndarray, gamma: float) -> np.ndarray:
+def td_fixed_point(X: np.ndarray, d_pi: np.ndarray, P: np.ndarray, r: np.ndarray, gamma: float) -> np.ndarray:
     """The TD fixed point w_TD = A^{-1} b (S&B eq. 9.12), from the model.
 
     The expected semi-gradient TD(0) update in the on-policy distribution is
-    E[delta_t x_t] = b - A w with A = X^T D (I - gamma P) X and b = X^T D r, D = diag(mu).
+    E[delta_t x_t] = b - A w with A = X^T D (I - gamma P) X and b = X^T D r, D = diag(d_pi).
     Semi-gradient TD(0) converges to where it vanishes.
 
     Args:
         X: feature matrix of the non-terminal states, shape ``(n_states, d)``.
-        mu: on-policy distribution, shape ``(n_states,)``.
+        d_pi: on-policy distribution, shape ``(n_states,)``.
         P: transition matrix among non-terminal states, shape ``(n_states, n_states)``.
         r: expected one-step reward from each state, shape ``(n_states,)``.
         gamma: discount factor.
     """
-    XtD = X.T * mu
+    XtD = X.T * d_pi
     A = XtD @ (X - gamma * P @ X)
     b = XtD @ r
     return np.linalg.solve(A, b)
