@@ -66,7 +66,7 @@ bench: setup $(BENCH_STAMP)
 	$(PY) benchmarks/grading.py | tee bench-out/grading.md
 
 environment: setup
-	$(PY) -m rlcourse.course.environment_file > environment.yml
+	$(PY) tools/environment_file.py > environment.yml
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

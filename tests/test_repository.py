@@ -11,9 +11,11 @@ import nbformat
 import pytest
 import yaml
 
-from rlcourse.course.environment_file import pinned_requirements
-
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tools"))
+
+from environment_file import environment_yml, pinned_requirements  # noqa: E402
+
 NOTEBOOKS = sorted(
     p for folder in ("notebooks", "solutions", "exercises") for p in (ROOT / folder).glob("*.ipynb")
 )
@@ -28,6 +30,14 @@ def test_environment_yml_agrees_with_requirements():
     assert pip == pinned_requirements(ROOT / "requirements.txt"), (
         "environment.yml disagrees with requirements.txt: run `make environment`"
     )
+
+
+def test_environment_yml_is_what_the_script_writes():
+    # `make environment` runs tools/environment_file.py (a repository script, not package code).
+    assert not (ROOT / "rlcourse" / "course" / "environment_file.py").exists()
+    written = environment_yml(pinned_requirements(ROOT / "requirements.txt"))
+    assert (ROOT / "environment.yml").read_text() == written, "run `make environment`"
+    assert "tools/environment_file.py > environment.yml" in (ROOT / "Makefile").read_text()
 
 
 def test_every_requirement_is_pinned_exactly():

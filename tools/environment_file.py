@@ -1,6 +1,8 @@
 """Write ``environment.yml`` for conda users from ``requirements.txt``, the single place
-where versions are pinned: ``python -m rlcourse.course.environment_file > environment.yml``.
-A test fails when the two disagree."""
+where versions are pinned: ``python tools/environment_file.py > environment.yml`` (what
+``make environment`` runs). A test fails when the two disagree.
+
+A repository script, not part of the package: students never need it."""
 
 from __future__ import annotations
 
@@ -38,5 +40,5 @@ def environment_yml(requirements: list[str]) -> str:
 
 
 if __name__ == "__main__":
-    root = Path(__file__).resolve().parents[2]
+    root = Path(__file__).resolve().parents[1]
     sys.stdout.write(environment_yml(pinned_requirements(root / "requirements.txt")))
