@@ -137,10 +137,13 @@ def test_vtrace_clipping_by_hand():
 def test_n_step_return_windows_side_by_side_equal_one_at_a_time():
     rng = np.random.default_rng(1)
     r, v_next = rng.normal(size=(4, 6)), rng.normal(size=(4, 6))
-    term, trunc = rng.random((4, 6)) < 0.2, rng.random((4, 6)) < 0.2
-    batched = n_step_return(r, term, trunc, v_next, 0.9)
-    for j in range(6):
-        assert batched[j] == pytest.approx(n_step_return(r[:, j], term[:, j], trunc[:, j], v_next[:, j], 0.9))
+    no_end = np.zeros((4, 6), bool)
+    # Ends inside some windows, and none at all (each takes its own path through the code).
+    for term, trunc in ((rng.random((4, 6)) < 0.2, rng.random((4, 6)) < 0.2), (no_end, no_end)):
+        batched = n_step_return(r, term, trunc, v_next, 0.9)
+        for j in range(6):
+            single = n_step_return(r[:, j], term[:, j], trunc[:, j], v_next[:, j], 0.9)
+            assert batched[j] == pytest.approx(single)
 
 
 def test_discounted_reward_sum_and_reward_to_go_agree():

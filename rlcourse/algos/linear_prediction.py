@@ -236,22 +236,21 @@ def semi_gradient_td_episode(
 
 
 def _n_step_target(rewards: np.ndarray, v_end: np.ndarray | float | None, tau: int, n: int, gamma: float):
-    """G_{tau:tau+n} of an episode: :func:`n_step_return` on R_{tau+1}..R_{tau+n}.
+    """G_{tau:tau+n} of an episode, from :func:`n_step_return` on R_{tau+1}..R_{tau+n}.
 
     ``v_end`` is v(S_{tau+n}), or None when the window reaches the episode's last step T
     (the episode terminates there, so nothing is bootstrapped). ``rewards`` is
     ``(..., T)``; the returns block wants time on axis 0.
     """
-    window = rewards[..., tau : tau + n]
-    runs = np.broadcast_shapes(window.shape[:-1], np.shape(v_end))  # w may broadcast against xs
-    window = np.moveaxis(np.broadcast_to(window, (*runs, window.shape[-1])), -1, 0)
+    window = np.moveaxis(rewards[..., tau : tau + n], -1, 0)
     terminated = np.zeros(window.shape, dtype=bool)
-    v_next = np.zeros(window.shape)
+    terminated[-1] = v_end is None
+    g = n_step_return(window, terminated, np.zeros_like(terminated), np.zeros(window.shape), gamma)
     if v_end is None:
-        terminated[-1] = True
-    else:
-        v_next[-1] = v_end
-    return n_step_return(window, terminated, np.zeros_like(terminated), v_next, gamma)
+        return g
+    # w may carry more leading dimensions than the episode (one row per step size), so
+    # the bootstrap term gamma^n v(S_{tau+n}) is added here, where the two broadcast.
+    return g + gamma ** window.shape[0] * v_end
 
 
 def n_step_td_episode(

@@ -139,14 +139,17 @@ def n_step_return(r: Any, terminated: Any, truncated: Any, v_next: Any, gamma: f
         g, m = discounted_reward_sum(r, terminated | truncated, gamma)
         return float(g + gamma**m * (not terminated[m - 1]) * v_next[m - 1])
     done = terminated | truncated
-    # Step k is inside the window if no episode ended before it.
-    inside = (np.cumsum(done, axis=0) - done) == 0
-    discount = gamma ** np.arange(r.shape[0], dtype=np.float64).reshape(-1, *([1] * (r.ndim - 1)))
-    g = (np.where(inside, discount * r, 0.0)).sum(axis=0)
-    m = inside.sum(axis=0)  # steps used, >= 1
-    last = (m - 1)[None]
-    v_last = np.take_along_axis(v_next, last, axis=0)[0]
-    term_last = np.take_along_axis(terminated, last, axis=0)[0]
+    discount = gamma ** np.arange(r.shape[0], dtype=np.float64)
+    if not done[:-1].any():  # no window ends early, the common case: every step counts
+        g = np.moveaxis(r, 0, -1) @ discount
+        m, v_last, term_last = r.shape[0], v_next[-1], terminated[-1]
+    else:
+        inside = (np.cumsum(done, axis=0) - done) == 0  # no episode end before step k
+        g = np.where(inside, discount.reshape(-1, *([1] * (r.ndim - 1))) * r, 0.0).sum(axis=0)
+        m = inside.sum(axis=0)  # steps used, >= 1
+        last = (m - 1)[None]
+        v_last = np.take_along_axis(v_next, last, axis=0)[0]
+        term_last = np.take_along_axis(terminated, last, axis=0)[0]
     return g + gamma**m * ~term_last * v_last
 
 
