@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -73,3 +74,54 @@ def test_prioritized_buffer_new_at_max_priority_and_weights():
     np.testing.assert_allclose(batch["weight"], w / w.max(), rtol=1e-6)
     counts = np.bincount(buf.sample(40_000, rng)["idx"], minlength=4)
     np.testing.assert_allclose(counts / 40_000, np.array([4, 1, 2, 4]) / 11, atol=0.01)
+
+
+def test_default_buffer_keeps_integer_actions():
+    # The DQN path: one int64 index per slot, as before action shapes existed.
+    buf = ReplayBuffer(5, (2,))
+    assert buf.action.shape == (5,) and buf.action.dtype == np.int64
+    per = PrioritizedReplayBuffer(5, (2,), 0.6, 1e-6, np.float32)  # DQN's positional call
+    assert per.action.shape == (5,) and per.action.dtype == np.int64 and per.alpha == 0.6
+
+
+@pytest.mark.parametrize("cls", [ReplayBuffer, PrioritizedReplayBuffer])
+def test_box_actions_round_trip_as_float32_vectors(cls):
+    buf = cls(8, (2,), action_shape=(3,), action_dtype=np.float32)
+    for i in range(6):
+        # Fractional actions: an int buffer (or a scalar slot) would not give them back.
+        buf.add(np.full(2, i), np.array([0.25 * i, -0.5 * i, 0.1]), float(i), np.full(2, i + 1), False, False)
+    batch = buf.sample(16, np.random.default_rng(0))
+    assert batch["action"].shape == (16, 3) and batch["action"].dtype == np.float32
+    i = batch["r"].astype(int)  # each row's reward names the transition it came from
+    expected = np.stack([0.25 * i, -0.5 * i, np.full(16, 0.1)], axis=1).astype(np.float32)
+    np.testing.assert_array_equal(batch["action"], expected)
+    np.testing.assert_array_equal(batch["obs"][:, 0], i)
+
+
+def test_for_spaces_discrete_and_box():
+    obs_space = gym.spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
+    buf = ReplayBuffer.for_spaces(10, obs_space, gym.spaces.Discrete(3))
+    assert buf.obs.shape == (10, 4) and buf.obs.dtype == np.float32
+    assert buf.action.shape == (10,) and buf.action.dtype == np.int64
+    # A float64 Box still stores float32 actions; uint8 frames stay uint8.
+    frames = gym.spaces.Box(0, 255, (4, 84, 84), dtype=np.uint8)
+    buf = ReplayBuffer.for_spaces(10, frames, gym.spaces.Box(-2.0, 2.0, (2,), dtype=np.float64))
+    assert buf.obs.shape == (10, 4, 84, 84) and buf.obs.dtype == np.uint8
+    assert buf.action.shape == (10, 2) and buf.action.dtype == np.float32
+    per = PrioritizedReplayBuffer.for_spaces(10, obs_space, gym.spaces.Box(-1.0, 1.0, (6,)), alpha=0.5)
+    assert isinstance(per, PrioritizedReplayBuffer) and per.alpha == 0.5
+    assert per.action.shape == (10, 6) and per.action.dtype == np.float32
+
+
+@pytest.mark.parametrize(
+    "action_space", [gym.spaces.MultiDiscrete([2, 3]), gym.spaces.Tuple((gym.spaces.Discrete(2),))]
+)
+def test_for_spaces_rejects_unsupported_action_spaces(action_space):
+    with pytest.raises(ValueError, match="Discrete .* or Box"):
+        ReplayBuffer.for_spaces(10, gym.spaces.Box(-1.0, 1.0, (4,)), action_space)
+
+
+def test_for_spaces_rejects_observation_spaces_without_a_shape():
+    obs_space = gym.spaces.Dict({"x": gym.spaces.Box(-1.0, 1.0, (2,))})
+    with pytest.raises(ValueError, match="fixed shape"):
+        ReplayBuffer.for_spaces(10, obs_space, gym.spaces.Discrete(2))

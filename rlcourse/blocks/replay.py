@@ -11,10 +11,18 @@ value) are stored separately. The learner bootstraps unless ``terminated``.
 A stored transition may be an n-step one: ``r`` is then the discounted reward sum of up
 to n steps and ``n`` how many steps it spans, so the learner discounts the bootstrap by
 gamma ** n (see :func:`rlcourse.algos.dqn.discounted_reward_sum`).
+
+Actions are integer indices by default (DQN, ``Discrete`` spaces); continuous-control
+learners (DDPG, TD3, SAC) store float vectors: pass ``action_shape`` and
+``action_dtype``, or build the buffer from the env's spaces with
+:meth:`ReplayBuffer.for_spaces`.
 """
 
 from __future__ import annotations
 
+from typing import Any, Self
+
+import gymnasium as gym
 import numpy as np
 
 
@@ -25,15 +33,34 @@ class ReplayBuffer:
         capacity: the most transitions kept (N); the oldest is overwritten first.
         obs_shape: the shape of one observation.
         obs_dtype: the dtype observations are stored in (``np.uint8`` for Atari frames).
+        action_shape: the shape of one action: ``()`` for a discrete action index,
+            ``(act_dim,)`` for a continuous action vector.
+        action_dtype: the dtype actions are stored in (``np.int64`` indices,
+            ``np.float32`` vectors).
+
+    >>> buf = ReplayBuffer.for_spaces(10, gym.spaces.Box(-1, 1, (4,)), gym.spaces.Box(-1, 1, (2,)))
+    >>> buf.add(np.zeros(4), np.array([0.5, -0.5]), 1.0, np.zeros(4), False, False)
+    0
+    >>> batch = buf.sample(8, np.random.default_rng(0))
+    >>> batch["action"].shape, batch["action"].dtype
+    ((8, 2), dtype('float32'))
     """
 
-    def __init__(self, capacity: int, obs_shape: tuple[int, ...], obs_dtype: type = np.float32) -> None:
+    def __init__(
+        self,
+        capacity: int,
+        obs_shape: tuple[int, ...],
+        obs_dtype: type = np.float32,
+        *,
+        action_shape: tuple[int, ...] = (),
+        action_dtype: type = np.int64,
+    ) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be >= 1; got {capacity}")
         self.capacity = capacity
         self.obs = np.zeros((capacity, *obs_shape), dtype=obs_dtype)
         self.next_obs = np.zeros((capacity, *obs_shape), dtype=obs_dtype)
-        self.action = np.zeros(capacity, dtype=np.int64)
+        self.action = np.zeros((capacity, *action_shape), dtype=action_dtype)
         self.r = np.zeros(capacity, dtype=np.float32)
         self.terminated = np.zeros(capacity, dtype=np.bool_)
         self.truncated = np.zeros(capacity, dtype=np.bool_)
@@ -41,13 +68,54 @@ class ReplayBuffer:
         self.size = 0
         self.pos = 0  # where the next transition goes
 
+    @classmethod
+    def for_spaces(
+        cls, capacity: int, observation_space: gym.Space, action_space: gym.Space, **kwargs: Any
+    ) -> Self:
+        """A buffer whose fields fit one env's spaces.
+
+        Observations keep the space's shape and dtype; a ``Discrete`` action is stored as
+        an ``int64`` index, a ``Box`` action as a ``float32`` vector of the box's shape.
+
+        Args:
+            capacity: the most transitions kept.
+            observation_space: the env's (single, not batched) observation space.
+            action_space: the env's (single) action space: ``Discrete`` or ``Box``.
+            **kwargs: passed on to the constructor (``alpha``, ``eps`` for
+                :class:`PrioritizedReplayBuffer`).
+
+        Raises:
+            ValueError: for an action space that is neither ``Discrete`` nor ``Box``, or an
+                observation space without a fixed shape (``Dict``, ``Tuple``, ...).
+        """
+        if isinstance(action_space, gym.spaces.Discrete):
+            action_shape, action_dtype = (), np.int64
+        elif isinstance(action_space, gym.spaces.Box):
+            action_shape, action_dtype = action_space.shape, np.float32
+        else:
+            raise ValueError(
+                f"replay buffers store Discrete (int64 index) or Box (float32 vector) actions; got {action_space}"
+            )
+        if observation_space.shape is None:
+            raise ValueError(
+                f"the observation space must have a fixed shape (e.g. a Box); got {observation_space}"
+            )
+        return cls(
+            capacity,
+            observation_space.shape,
+            obs_dtype=observation_space.dtype,
+            action_shape=action_shape,
+            action_dtype=action_dtype,
+            **kwargs,
+        )
+
     def __len__(self) -> int:
         return self.size
 
     def add(
         self,
         obs: np.ndarray,
-        action: int,
+        action: int | np.ndarray,
         r: float,
         next_obs: np.ndarray,
         terminated: bool,
@@ -182,6 +250,8 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         alpha: priority exponent (0: uniform; Schaul et al. use 0.6).
         eps: added to |delta| so that no transition has probability 0.
         obs_dtype: the dtype observations are stored in.
+        action_shape: the shape of one action (as in :class:`ReplayBuffer`).
+        action_dtype: the dtype actions are stored in (as in :class:`ReplayBuffer`).
     """
 
     def __init__(
@@ -191,8 +261,11 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         alpha: float = 0.6,
         eps: float = 1e-6,
         obs_dtype: type = np.float32,
+        *,
+        action_shape: tuple[int, ...] = (),
+        action_dtype: type = np.int64,
     ) -> None:
-        super().__init__(capacity, obs_shape, obs_dtype)
+        super().__init__(capacity, obs_shape, obs_dtype, action_shape=action_shape, action_dtype=action_dtype)
         if alpha < 0:
             raise ValueError(f"alpha must be >= 0; got {alpha}")
         self.alpha, self.eps = alpha, eps
