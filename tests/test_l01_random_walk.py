@@ -94,3 +94,16 @@ def test_env_passes_check_env_and_follows_the_dynamics():
     with pytest.raises(ValueError):
         env.reset(seed=0)
         env.step(1)
+
+
+def test_the_finite_mdp_is_the_transition_model(model):
+    P, r, v, mu = model
+    mdp = rw.random_walk_mdp()
+    assert mdp.P.shape == (1000, 1, 1000) and mdp.gamma == 1.0
+    np.testing.assert_array_equal(mdp.P[:, 0], P)
+    np.testing.assert_array_equal(mdp.R[:, 0], r)
+    assert mdp.mu0[rw.START_STATE - 1] == 1.0 and mdp.mu0.sum() == 1.0
+    # The expected episode length is the total number of visits, 83.15 (simulated: 84.0 +- 0.5).
+    eta = mdp.discounted_visits(np.ones((1000, 1)))
+    np.testing.assert_allclose(eta / eta.sum(), mu, rtol=1e-12)
+    assert eta.sum() == pytest.approx(83.15, abs=0.01)

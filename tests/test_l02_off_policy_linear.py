@@ -19,12 +19,13 @@ from rlcourse.envs.baird import (
     LOWER,
     W0,
     BairdEnv,
-    FiniteMDP,
+    OffPolicyLinearTask,
     baird_features,
     baird_mdp,
     tabular_baird_mdp,
     tsitsiklis_van_roy_mdp,
 )
+from rlcourse.envs.finite_mdp import FiniteMDP
 
 # --------------------------------------------------------------------------- the MDP
 
@@ -42,14 +43,29 @@ def test_baird_features_are_as_in_the_book():
 
 def test_baird_matrices():
     m = baird_mdp()
-    np.testing.assert_allclose(m.P.sum(axis=2), 1.0)
-    np.testing.assert_allclose(m.P[0, 3], [1 / 6] * 6 + [0])  # dashed: uniform over the upper states
-    np.testing.assert_allclose(m.P[1, 3], [0] * 6 + [1])  # solid: to the lower state
+    assert m.mdp.P.shape == (7, 2, 7)  # P[s, a, s']
+    np.testing.assert_allclose(m.mdp.P.sum(axis=2), 1.0)
+    np.testing.assert_allclose(m.mdp.P[3, 0], [1 / 6] * 6 + [0])  # dashed: uniform over the upper states
+    np.testing.assert_allclose(m.mdp.P[3, 1], [0] * 6 + [1])  # solid: to the lower state
     np.testing.assert_allclose(m.P_pi, np.tile([0, 0, 0, 0, 0, 0, 1.0], (7, 1)))
     np.testing.assert_allclose(m.P_mu, 1 / 7)  # 6/7 * 1/6 per upper state, 1/7 lower
     np.testing.assert_allclose(m.d_mu @ m.P_mu, m.d_mu)  # d_mu is the stationary distribution
-    assert m.gamma == 0.99 and not m.R.any()
+    np.testing.assert_allclose(m.mdp.stationary_distribution(m.mu), m.d_mu)
+    assert m.gamma == 0.99 and not m.mdp.R.any()
     np.testing.assert_allclose(m.v_pi, 0.0)
+
+
+def test_the_task_caches_read_only_matrices_of_its_own_policies():
+    m = baird_mdp()
+    assert m.P_pi is m.P_pi  # computed once
+    with pytest.raises(ValueError, match="read-only"):
+        m.P_pi[0, 0] = 1.0
+    on = dataclasses.replace(m, pi=m.mu)  # a new task: its matrices are the new pi's
+    np.testing.assert_allclose(on.P_pi, m.P_mu)
+    np.testing.assert_allclose(m.P_pi[:, 6], 1.0)  # the old task is unchanged
+    t = tabular_baird_mdp()
+    np.testing.assert_array_equal(t.X, np.eye(7))
+    np.testing.assert_array_equal(t.P_pi, m.P_pi)
 
 
 def test_finite_mdp_rejects_bad_input():
@@ -58,6 +74,12 @@ def test_finite_mdp_rejects_bad_input():
         dataclasses.replace(m, d_mu=np.ones(6) / 6)
     with pytest.raises(ValueError, match="distribution over actions"):
         dataclasses.replace(m, mu=np.ones((7, 2)))
+    with pytest.raises(ValueError, match="distribution over actions"):
+        dataclasses.replace(m, pi=np.tile([1.5, -0.5], (7, 1)))  # sums to 1, not a distribution
+    with pytest.raises(ValueError, match="one row per state"):
+        dataclasses.replace(m, X=np.ones((6, 8)))
+    with pytest.raises(ValueError, match="d_mu must be a distribution"):
+        dataclasses.replace(m, d_mu=np.full(7, 0.2))
 
 
 def test_env_passes_the_checker_and_never_ends():
@@ -123,26 +145,26 @@ def test_tdc_and_gtd2_updates_by_hand():
     np.testing.assert_allclose(v_gtd2, v_tdc)
 
 
-def _random_mdp(seed: int, S: int = 5, A: int = 3, d: int = 3) -> FiniteMDP:
+def _random_mdp(seed: int, S: int = 5, A: int = 3, d: int = 3) -> OffPolicyLinearTask:
     rng = np.random.default_rng(seed)
-    P = rng.dirichlet(np.ones(S), size=(A, S))
+    P = rng.dirichlet(np.ones(S), size=(S, A))  # P[s, a, s']
     mu = rng.dirichlet(np.ones(A), size=S)
     pi = rng.dirichlet(np.ones(A), size=S)
-    return FiniteMDP(
-        P, rng.normal(size=(S, A)), pi, mu, rng.normal(size=(S, d)), rng.dirichlet(np.ones(S)), 0.9
-    )
+    mdp = FiniteMDP(P, rng.normal(size=(S, A)), gamma=0.9)
+    return OffPolicyLinearTask(mdp, rng.normal(size=(S, d)), pi, mu, rng.dirichlet(np.ones(S)))
 
 
-def _average_sampled(mdp: FiniteMDP, update) -> np.ndarray:
+def _average_sampled(task: OffPolicyLinearTask, update) -> np.ndarray:
     """sum over (s, a, s') of d_mu(s) mu(a|s) P(s'|s,a) * update(x, R[s, a], x', rho)."""
     total = 0.0
-    A, S, _ = mdp.P.shape
+    P, R = task.mdp.P, task.mdp.R
+    S, A, _ = P.shape
     for s in range(S):
         for a in range(A):
-            rho = opl.importance_ratio(mdp.pi[s], mdp.mu[s], a)
+            rho = opl.importance_ratio(task.pi[s], task.mu[s], a)
             for s_next in range(S):
-                p = mdp.d_mu[s] * mdp.mu[s, a] * mdp.P[a, s, s_next]
-                total = total + p * np.asarray(update(mdp.X[s], mdp.R[s, a], mdp.X[s_next], rho))
+                p = task.d_mu[s] * task.mu[s, a] * P[s, a, s_next]
+                total = total + p * np.asarray(update(task.X[s], R[s, a], task.X[s_next], rho))
     return total
 
 

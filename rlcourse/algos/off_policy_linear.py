@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterator
 import numpy as np
 
 from rlcourse.algos.linear_prediction import semi_gradient_td_update, value_error
-from rlcourse.envs.baird import FiniteMDP
+from rlcourse.envs.baird import OffPolicyLinearTask
 
 # ---------------------------------------------------------------------------------------
 # 1. Measures and closed forms
@@ -265,35 +265,35 @@ def semi_gradient_dp_sweep(
     return w + alpha / X.shape[0] * X.T @ bellman_error(w, X, P_pi, r_pi, gamma)
 
 
-def expected_td_update(w: np.ndarray, mdp: FiniteMDP, alpha: float) -> np.ndarray:
+def expected_td_update(w: np.ndarray, task: OffPolicyLinearTask, alpha: float) -> np.ndarray:
     """w <- w + alpha E_mu[rho delta x] = w + alpha (b - A w), under the model's d_mu."""
-    return w + alpha * mdp.X.T @ (mdp.d_mu * bellman_error(w, mdp.X, mdp.P_pi, mdp.r_pi, mdp.gamma))
+    return w + alpha * task.X.T @ (task.d_mu * bellman_error(w, task.X, task.P_pi, task.r_pi, task.gamma))
 
 
 def expected_tdc_update(
-    w: np.ndarray, v: np.ndarray, mdp: FiniteMDP, alpha: float, beta: float
+    w: np.ndarray, v: np.ndarray, task: OffPolicyLinearTask, alpha: float, beta: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """The expectation of :func:`tdc_update` under d_mu, mu and P.
 
     E[rho delta x] = X^T D delta_bar_w, E[rho x' x^T] = X^T P_pi^T D X, E[rho x x^T] = X^T D X
     (sum_a mu(a|s) rho(a|s) f(a) = sum_a pi(a|s) f(a)).
     """
-    X, D = mdp.X, mdp.d_mu
+    X, D = task.X, task.d_mu
     Dx_v = D * (X @ v)  # D X v: the state-wise d_mu(s) x(s)^T v
-    XtD_delta = X.T @ (D * bellman_error(w, X, mdp.P_pi, mdp.r_pi, mdp.gamma))
-    w_new = w + alpha * (XtD_delta - mdp.gamma * X.T @ (mdp.P_pi.T @ Dx_v))
+    XtD_delta = X.T @ (D * bellman_error(w, X, task.P_pi, task.r_pi, task.gamma))
+    w_new = w + alpha * (XtD_delta - task.gamma * X.T @ (task.P_pi.T @ Dx_v))
     v_new = v + beta * (XtD_delta - X.T @ Dx_v)
     return w_new, v_new
 
 
 def expected_gtd2_update(
-    w: np.ndarray, v: np.ndarray, mdp: FiniteMDP, alpha: float, beta: float
+    w: np.ndarray, v: np.ndarray, task: OffPolicyLinearTask, alpha: float, beta: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """The expectation of :func:`gtd2_update`: w <- w + alpha A^T v (the v update is TDC's)."""
-    X, D = mdp.X, mdp.d_mu
+    X, D = task.X, task.d_mu
     Dx_v = D * (X @ v)
-    XtD_delta = X.T @ (D * bellman_error(w, X, mdp.P_pi, mdp.r_pi, mdp.gamma))
-    w_new = w + alpha * (X.T @ Dx_v - mdp.gamma * X.T @ (mdp.P_pi.T @ Dx_v))
+    XtD_delta = X.T @ (D * bellman_error(w, X, task.P_pi, task.r_pi, task.gamma))
+    w_new = w + alpha * (X.T @ Dx_v - task.gamma * X.T @ (task.P_pi.T @ Dx_v))
     v_new = v + beta * (XtD_delta - X.T @ Dx_v)
     return w_new, v_new
 
@@ -310,26 +310,30 @@ def emphatic_weights(d_mu: np.ndarray, P_pi: np.ndarray, gamma: float, interest:
     return np.linalg.solve(np.eye(S) - gamma * P_pi.T, d_mu * interest)
 
 
-def expected_etd_update(w: np.ndarray, mdp: FiniteMDP, alpha: float, interest: np.ndarray) -> np.ndarray:
+def expected_etd_update(
+    w: np.ndarray, task: OffPolicyLinearTask, alpha: float, interest: np.ndarray
+) -> np.ndarray:
     """The expected one-step emphatic TD update, E[M rho delta x] = X^T F delta_bar_w.
 
     F = diag(f) replaces D = diag(d_mu); with it, A = X^T F (I - gamma P_pi) X is
     positive definite for any policies (Sutton, Mahmood & White 2016), so the
     expected update converges for a small enough alpha.
     """
-    f = emphatic_weights(mdp.d_mu, mdp.P_pi, mdp.gamma, interest)
-    return w + alpha * mdp.X.T @ (f * bellman_error(w, mdp.X, mdp.P_pi, mdp.r_pi, mdp.gamma))
+    f = emphatic_weights(task.d_mu, task.P_pi, task.gamma, interest)
+    return w + alpha * task.X.T @ (f * bellman_error(w, task.X, task.P_pi, task.r_pi, task.gamma))
 
 
-def expected_target_td_update(w: np.ndarray, w_targ: np.ndarray, mdp: FiniteMDP, alpha: float) -> np.ndarray:
+def expected_target_td_update(
+    w: np.ndarray, w_targ: np.ndarray, task: OffPolicyLinearTask, alpha: float
+) -> np.ndarray:
     """The expectation of :func:`target_td_update`: w + alpha X^T D (r_pi + gamma P_pi X w_targ - X w).
 
     A gradient step on (1/2) ||r_pi + gamma P_pi v(w_targ) - X w||_D^2, a regression
     with a fixed target.
     """
-    X = mdp.X
-    y = mdp.r_pi + mdp.gamma * mdp.P_pi @ (X @ w_targ)
-    return w + alpha * X.T @ (mdp.d_mu * (y - X @ w))
+    X = task.X
+    y = task.r_pi + task.gamma * task.P_pi @ (X @ w_targ)
+    return w + alpha * X.T @ (task.d_mu * (y - X @ w))
 
 
 # ---------------------------------------------------------------------------------------
@@ -346,7 +350,9 @@ def iterate(step: Callable[[np.ndarray], np.ndarray], w0: np.ndarray, n: int) ->
     return ws
 
 
-def sample_transitions(mdp: FiniteMDP, n_steps: int, seed: int, policy: np.ndarray | None = None) -> dict:
+def sample_transitions(
+    task: OffPolicyLinearTask, n_steps: int, seed: int, policy: np.ndarray | None = None
+) -> dict:
     """Follow ``policy`` (default: the behaviour mu) for n_steps from a state drawn from d_mu.
 
     The behaviour does not depend on w, so a trajectory can be drawn once and then fed
@@ -357,23 +363,23 @@ def sample_transitions(mdp: FiniteMDP, n_steps: int, seed: int, policy: np.ndarr
         pi(a|s) / mu(a|s) by default; 1 when ``policy`` is given, because then the
         learner evaluates the policy it follows (on-policy).
     """
-    b = mdp.mu if policy is None else policy
+    b = task.mu if policy is None else policy
     rng = np.random.default_rng(seed)
-    S = mdp.P.shape[1]
+    S = task.mdp.n_states
     s = np.empty(n_steps, dtype=int)
     a = np.empty(n_steps, dtype=int)
     s_next = np.empty(n_steps, dtype=int)
-    state = rng.choice(S, p=mdp.d_mu)
+    state = rng.choice(S, p=task.d_mu)
     for t in range(n_steps):
         s[t] = state
         a[t] = rng.choice(b.shape[1], p=b[state])
-        p = mdp.P[a[t], state]
+        p = task.mdp.P[state, a[t]]
         if p.sum() < 1 - 1e-12:
             raise ValueError("sample_transitions is for continuing tasks (rows of P sum to 1)")
         s_next[t] = state = rng.choice(S, p=p)
-    target = mdp.pi if policy is None else policy  # on-policy: evaluate what we follow
+    target = task.pi if policy is None else policy  # on-policy: evaluate what we follow
     rho = target[s, a] / b[s, a]
-    return dict(s=s, a=a, r=mdp.R[s, a], s_next=s_next, rho=rho)
+    return dict(s=s, a=a, r=task.mdp.R[s, a], s_next=s_next, rho=rho)
 
 
 def transitions(traj: dict) -> Iterator[tuple[int, float, int, float]]:
@@ -381,18 +387,18 @@ def transitions(traj: dict) -> Iterator[tuple[int, float, int, float]]:
     return zip(traj["s"], traj["r"], traj["s_next"], traj["rho"], strict=True)
 
 
-def off_policy_td(mdp: FiniteMDP, traj: dict, w0: np.ndarray, alpha: float) -> np.ndarray:
+def off_policy_td(task: OffPolicyLinearTask, traj: dict, w0: np.ndarray, alpha: float) -> np.ndarray:
     """Off-policy semi-gradient TD(0) along a trajectory; the weights after each step."""
-    X = mdp.X
+    X = task.X
     ws = np.empty((len(traj["s"]) + 1, len(w0)))
     ws[0] = w = np.asarray(w0, dtype=np.float64)
     for t, (s, r, s_next, rho) in enumerate(transitions(traj)):
-        ws[t + 1] = w = off_policy_td_update(w, X[s], r, X[s_next], rho, mdp.gamma, alpha)
+        ws[t + 1] = w = off_policy_td_update(w, X[s], r, X[s_next], rho, task.gamma, alpha)
     return ws
 
 
 def gradient_td(
-    mdp: FiniteMDP,
+    task: OffPolicyLinearTask,
     traj: dict,
     w0: np.ndarray,
     alpha: float,
@@ -400,18 +406,18 @@ def gradient_td(
     update: Callable[..., tuple[np.ndarray, np.ndarray]] = tdc_update,
 ) -> np.ndarray:
     """TDC (or GTD2, with ``update=gtd2_update``) along a trajectory, v_0 = 0; the w's."""
-    X = mdp.X
+    X = task.X
     ws = np.empty((len(traj["s"]) + 1, len(w0)))
     ws[0] = w = np.asarray(w0, dtype=np.float64)
     v = np.zeros_like(w)
     for t, (s, r, s_next, rho) in enumerate(transitions(traj)):
-        w, v = update(w, v, X[s], r, X[s_next], rho, mdp.gamma, alpha, beta)
+        w, v = update(w, v, X[s], r, X[s_next], rho, task.gamma, alpha, beta)
         ws[t + 1] = w
     return ws
 
 
 def expected_gradient_td(
-    mdp: FiniteMDP,
+    task: OffPolicyLinearTask,
     w0: np.ndarray,
     alpha: float,
     beta: float,
@@ -420,28 +426,30 @@ def expected_gradient_td(
 ) -> np.ndarray:
     """Expected TDC (or GTD2) for n_sweeps, v_0 = 0; the w's, shape ``(n_sweeps + 1, d)``."""
     wv = iterate(
-        lambda wv: np.stack(update(wv[0], wv[1], mdp, alpha, beta)), np.stack([w0, 0 * w0]), n_sweeps
+        lambda wv: np.stack(update(wv[0], wv[1], task, alpha, beta)), np.stack([w0, 0 * w0]), n_sweeps
     )
     return wv[:, 0]
 
 
-def target_network_td(mdp: FiniteMDP, traj: dict, w0: np.ndarray, alpha: float, K: int) -> np.ndarray:
+def target_network_td(
+    task: OffPolicyLinearTask, traj: dict, w0: np.ndarray, alpha: float, K: int
+) -> np.ndarray:
     """Off-policy TD with a target network copied from w every K steps; the w's."""
     if K < 1:
         raise ValueError(f"K must be >= 1; got {K}")
-    X = mdp.X
+    X = task.X
     ws = np.empty((len(traj["s"]) + 1, len(w0)))
     ws[0] = w = np.asarray(w0, dtype=np.float64)
     w_targ = w
     for t, (s, r, s_next, rho) in enumerate(transitions(traj)):
         if t % K == 0:
             w_targ = w  # the only place the target moves
-        ws[t + 1] = w = target_td_update(w, w_targ, X[s], r, X[s_next], rho, mdp.gamma, alpha)
+        ws[t + 1] = w = target_td_update(w, w_targ, X[s], r, X[s_next], rho, task.gamma, alpha)
     return ws
 
 
 def expected_target_network_td(
-    mdp: FiniteMDP, w0: np.ndarray, alpha: float, K: int, n_sweeps: int
+    task: OffPolicyLinearTask, w0: np.ndarray, alpha: float, K: int, n_sweeps: int
 ) -> np.ndarray:
     """Expected TD with the target frozen for K sweeps at a time; the w's."""
     if K < 1:
@@ -451,18 +459,18 @@ def expected_target_network_td(
     for k in range(n_sweeps):
         if k % K == 0:
             w_targ = w
-        ws[k + 1] = w = expected_target_td_update(w, w_targ, mdp, alpha)
+        ws[k + 1] = w = expected_target_td_update(w, w_targ, task, alpha)
     return ws
 
 
-def fitted_value_iteration_map(mdp: FiniteMDP) -> np.ndarray:
+def fitted_value_iteration_map(task: OffPolicyLinearTask) -> np.ndarray:
     """The linear map w_targ -> argmin_w ||r_pi + gamma P_pi X w_targ - X w||_D^2 (r_pi = 0).
 
     It is where a target network frozen until the regression has converged (K -> inf)
     sends the weights. The iteration converges iff its spectral radius is below 1.
     """
-    XtD = mdp.X.T * mdp.d_mu
-    return np.linalg.pinv(XtD @ mdp.X) @ XtD @ (mdp.gamma * mdp.P_pi @ mdp.X)
+    XtD = task.X.T * task.d_mu
+    return np.linalg.pinv(XtD @ task.X) @ XtD @ (task.gamma * task.P_pi @ task.X)
 
 
 # ---------------------------------------------------------------------------------------
@@ -482,16 +490,16 @@ def fixed_point_from(w0: np.ndarray, w_fixed: np.ndarray, X: np.ndarray) -> np.n
     return w_fixed + null @ (w0 - w_fixed)
 
 
-def target_network_outer_map(mdp: FiniteMDP, alpha: float, K: int) -> np.ndarray:
+def target_network_outer_map(task: OffPolicyLinearTask, alpha: float, K: int) -> np.ndarray:
     """The linear map w_targ -> w after K expected sweeps with the target frozen (r_pi = 0).
 
     With G = X^T D X and C = gamma X^T D P_pi X, one sweep is w <- (I - alpha G) w +
     alpha C w_targ, and starting from w = w_targ, K of them give
     M_K = (I - alpha G)^K + sum_{j<K} (I - alpha G)^j alpha C. K = 1 is semi-gradient DP.
     """
-    X, D = mdp.X, mdp.d_mu
+    X, D = task.X, task.d_mu
     G = X.T * D @ X
-    C = mdp.gamma * (X.T * D) @ mdp.P_pi @ X
+    C = task.gamma * (X.T * D) @ task.P_pi @ X
     step = np.eye(len(G)) - alpha * G
     M, power = np.zeros_like(G), np.eye(len(G))
     for _ in range(K):

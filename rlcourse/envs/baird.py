@@ -16,18 +16,23 @@ training) together, and nothing else.
   (e_k the k-th unit vector of R^8, numbered from 1 as in the book).
 
 Two interfaces: :class:`BairdEnv`, a Gymnasium env to sample from, and
-:func:`baird_mdp`, the exact matrices for expected updates and closed forms. Both come
+:func:`baird_mdp`, the exact matrices for expected updates and closed forms (an
+:class:`OffPolicyLinearTask`: the MDP, the features and the two policies). Both come
 from the same constants below. :func:`tsitsiklis_van_roy_mdp` is the book's second
 counterexample (S&B Example 11.1), used to show what a target network cannot fix.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+from rlcourse.envs.finite_mdp import FiniteMDP
 
 N_STATES = 7
 N_UPPER = 6
@@ -51,10 +56,10 @@ def baird_features() -> np.ndarray:
 
 
 def baird_transitions() -> np.ndarray:
-    """P[a, s, s'] = Pr(S' = s' | S = s, A = a), shape ``(2, 7, 7)``."""
-    P = np.zeros((2, N_STATES, N_STATES))
-    P[DASHED, :, :N_UPPER] = 1.0 / N_UPPER
-    P[SOLID, :, LOWER] = 1.0
+    """P[s, a, s'] = Pr(S' = s' | S = s, A = a), shape ``(7, 2, 7)``."""
+    P = np.zeros((N_STATES, 2, N_STATES))
+    P[:, DASHED, :N_UPPER] = 1.0 / N_UPPER
+    P[:, SOLID, LOWER] = 1.0
     return P
 
 
@@ -69,92 +74,93 @@ def target_policy() -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class FiniteMDP:
-    """A finite MDP with linear features, a target and a behaviour policy: the model
-    behind expected updates and closed-form solutions.
+class OffPolicyLinearTask:
+    """Off-policy prediction with linear features: the model behind expected updates and
+    closed-form solutions (S&B chapter 11).
+
+    A finite MDP, the features of a linear value function v(s, w) = w^T x(s), the target
+    policy pi whose values are wanted, the behaviour policy mu that generates the data,
+    and the distribution d_mu of the states that are updated. The matrices the lecture
+    uses (P_pi, P_mu, r_pi, v_pi) are computed once, on first use, and read-only.
 
     Attributes:
-        P: transition probabilities P[a, s, s'], shape ``(A, S, S)``. A row may sum to
-            less than 1: the rest is the probability of terminating (value 0).
-        R: expected reward R[s, a] of taking a in s, shape ``(S, A)``.
+        mdp: the environment: transitions P[s, a, s'], expected rewards R[s, a], gamma.
+        X: features, one row x(s) per state, shape ``(S, d)``.
         pi: target policy pi(a | s), shape ``(S, A)``.
         mu: behaviour policy mu(a | s), shape ``(S, A)``.
-        X: features, one row x(s) per state, shape ``(S, d)``.
         d_mu: the distribution of the states that are updated, shape ``(S,)``; for
             sampled training, the behaviour policy's state distribution.
-        gamma: discount factor.
     """
 
-    P: np.ndarray
-    R: np.ndarray
+    mdp: FiniteMDP
+    X: np.ndarray
     pi: np.ndarray
     mu: np.ndarray
-    X: np.ndarray
     d_mu: np.ndarray
-    gamma: float
 
     def __post_init__(self) -> None:
-        A, S, _ = self.P.shape
-        for name, shape in (("R", (S, A)), ("pi", (S, A)), ("mu", (S, A)), ("d_mu", (S,))):
+        S, A = self.mdp.n_states, self.mdp.n_actions
+        for name, shape in (("pi", (S, A)), ("mu", (S, A)), ("d_mu", (S,))):
             if getattr(self, name).shape != shape:
                 raise ValueError(f"{name} must have shape {shape}; got {getattr(self, name).shape}")
         if self.X.ndim != 2 or self.X.shape[0] != S:
             raise ValueError(f"X must have one row per state, shape ({S}, d); got {self.X.shape}")
-        if np.any(self.P.sum(axis=2) > 1 + 1e-12) or np.any(self.P < 0):
-            raise ValueError("each row P[a, s, :] must be non-negative and sum to at most 1")
         for name in ("pi", "mu"):
-            if not np.allclose(getattr(self, name).sum(axis=1), 1.0):
+            if np.any(getattr(self, name) < 0) or not np.allclose(getattr(self, name).sum(axis=1), 1.0):
                 raise ValueError(f"each row of {name} must be a distribution over actions")
         if not np.isclose(self.d_mu.sum(), 1.0) or np.any(self.d_mu < 0):
             raise ValueError("d_mu must be a distribution over states")
 
-    def P_policy(self, policy: np.ndarray) -> np.ndarray:
-        """P_policy[s, s'] = sum_a policy(a | s) P[a, s, s'], shape ``(S, S)``."""
-        return np.einsum("sa,ast->st", policy, self.P)
-
     @property
+    def gamma(self) -> float:
+        """The discount factor of the MDP."""
+        return self.mdp.gamma
+
+    # Cached: the expected updates read these matrices at every sweep, and they never change.
+    @cached_property
     def P_pi(self) -> np.ndarray:
-        """The state-transition matrix under the target policy."""
-        return self.P_policy(self.pi)
+        """The state-transition matrix under the target policy, P_pi[s, s'], shape ``(S, S)``."""
+        return _read_only(self.mdp.P_pi(self.pi))
 
-    @property
+    @cached_property
     def P_mu(self) -> np.ndarray:
-        """The state-transition matrix under the behaviour policy."""
-        return self.P_policy(self.mu)
+        """The state-transition matrix under the behaviour policy, shape ``(S, S)``."""
+        return _read_only(self.mdp.P_pi(self.mu))
 
-    @property
+    @cached_property
     def r_pi(self) -> np.ndarray:
-        """r_pi[s] = sum_a pi(a | s) R[s, a], the expected reward under pi."""
-        return (self.pi * self.R).sum(axis=1)
+        """r_pi[s] = sum_a pi(a | s) R[s, a], the expected reward under pi, shape ``(S,)``."""
+        return _read_only(self.mdp.r_pi(self.pi))
 
-    @property
+    @cached_property
     def v_pi(self) -> np.ndarray:
-        """The true values of pi: v = (I - gamma P_pi)^{-1} r_pi."""
-        S = self.P.shape[1]
-        return np.linalg.solve(np.eye(S) - self.gamma * self.P_pi, self.r_pi)
+        """The true values of pi: v = (I - gamma P_pi)^{-1} r_pi, shape ``(S,)``."""
+        return _read_only(self.mdp.v_pi(self.pi))
 
 
-def baird_mdp(gamma: float = GAMMA) -> FiniteMDP:
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False  # a cached matrix is shared by every caller: nobody may change it
+    return a
+
+
+def baird_mdp(gamma: float = GAMMA) -> OffPolicyLinearTask:
     """Baird's counterexample as matrices; d_mu is uniform (the stationary distribution of
     the behaviour policy: from every state the next state is uniform over all seven)."""
-    return FiniteMDP(
-        P=baird_transitions(),
-        R=np.zeros((N_STATES, 2)),
+    return OffPolicyLinearTask(
+        mdp=FiniteMDP(P=baird_transitions(), R=np.zeros((N_STATES, 2)), gamma=gamma),
+        X=baird_features(),
         pi=target_policy(),
         mu=behaviour_policy(),
-        X=baird_features(),
         d_mu=np.full(N_STATES, 1.0 / N_STATES),
-        gamma=gamma,
     )
 
 
-def tabular_baird_mdp(gamma: float = GAMMA) -> FiniteMDP:
+def tabular_baird_mdp(gamma: float = GAMMA) -> OffPolicyLinearTask:
     """Baird's MDP with one-hot (tabular) features X = I: no function approximation."""
-    mdp = baird_mdp(gamma)
-    return FiniteMDP(mdp.P, mdp.R, mdp.pi, mdp.mu, np.eye(N_STATES), mdp.d_mu, gamma)
+    return dataclasses.replace(baird_mdp(gamma), X=np.eye(N_STATES))
 
 
-def tsitsiklis_van_roy_mdp(epsilon: float = 0.01, gamma: float = 0.99) -> FiniteMDP:
+def tsitsiklis_van_roy_mdp(epsilon: float = 0.01, gamma: float = 0.99) -> OffPolicyLinearTask:
     """Tsitsiklis and Van Roy's counterexample (1997; S&B Example 11.1).
 
     Two states with one feature, v(s1) = w and v(s2) = 2 w. From s1 the only action
@@ -164,9 +170,10 @@ def tsitsiklis_van_roy_mdp(epsilon: float = 0.01, gamma: float = 0.99) -> Finite
     target at every iteration (a target network frozen until convergence) diverges
     when gamma > 5 / (6 - 4 epsilon).
     """
-    P = np.array([[[0.0, 1.0], [0.0, 1.0 - epsilon]]])
+    P = np.array([[[0.0, 1.0]], [[0.0, 1.0 - epsilon]]])  # P[s, a, s'], one action
     one = np.ones((2, 1))
-    return FiniteMDP(P, np.zeros((2, 1)), one, one, np.array([[1.0], [2.0]]), np.array([0.5, 0.5]), gamma)
+    mdp = FiniteMDP(P, R=np.zeros((2, 1)), gamma=gamma)
+    return OffPolicyLinearTask(mdp, X=np.array([[1.0], [2.0]]), pi=one, mu=one, d_mu=np.array([0.5, 0.5]))
 
 
 class BairdEnv(gym.Env):

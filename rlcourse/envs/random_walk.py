@@ -12,8 +12,9 @@ Two interfaces share one transition function (:func:`step_states`):
 - :func:`sample_episodes`, which simulates many episodes at once with numpy, for the
   experiments of lecture 01 (tens of thousands of episodes in a second).
 
-The model (:func:`transition_model`) gives the exact values v_pi (:func:`true_values`)
-and the on-policy distribution mu (:func:`on_policy_distribution`) by linear solves.
+The model (:func:`transition_model`, as a :class:`~rlcourse.envs.finite_mdp.FiniteMDP`:
+:func:`random_walk_mdp`) gives the exact values v_pi (:func:`true_values`) and the
+on-policy distribution d_pi (:func:`on_policy_distribution`) by linear solves.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+from rlcourse.envs.finite_mdp import FiniteMDP
 
 N_STATES = 1000
 START_STATE = 500
@@ -95,7 +98,7 @@ class RandomWalkEnv(gym.Env):
     ## Episode End
     ``terminated`` is True when the walk leaves the chain. There is no time limit, so
     ``truncated`` is always False (wrap the env in ``gymnasium.wrappers.TimeLimit`` to
-    add one). Episodes last about 70 steps on average.
+    add one). Episodes last about 83 steps on average (the exact mean is 83.15).
     """
 
     metadata = {"render_modes": []}
@@ -177,14 +180,29 @@ def transition_model(n_states: int = N_STATES) -> tuple[np.ndarray, np.ndarray]:
     return P, r_all.mean(axis=1)
 
 
+def random_walk_mdp(n_states: int = N_STATES) -> FiniteMDP:
+    """The random walk as a :class:`FiniteMDP` with one action: state i + 1 is index i.
+
+    P[i, 0, j] and R[i, 0] are :func:`transition_model`'s; every episode starts in
+    ``START_STATE``. The only policy is "take the step", ``np.ones((n_states, 1))``.
+    """
+    P, r = transition_model(n_states)
+    mu0 = np.zeros(n_states)
+    mu0[START_STATE - 1] = 1.0
+    return FiniteMDP(P=P[:, None, :], R=r[:, None], gamma=GAMMA, mu0=mu0)
+
+
+def _the_policy(n_states: int) -> np.ndarray:
+    return np.ones((n_states, 1))  # one action, always taken
+
+
 def true_values(n_states: int = N_STATES) -> np.ndarray:
     """v_pi(s) for s = 1..n_states, from the Bellman equation v = r + gamma P v (a linear solve).
 
     Returns:
         An array of shape ``(n_states,)``; entry i is v_pi(i + 1).
     """
-    P, r = transition_model(n_states)
-    return np.linalg.solve(np.eye(n_states) - GAMMA * P, r)
+    return random_walk_mdp(n_states).v_pi(_the_policy(n_states))
 
 
 def true_values_dp(n_states: int = N_STATES, tol: float = 1e-12) -> np.ndarray:
@@ -202,16 +220,12 @@ def true_values_dp(n_states: int = N_STATES, tol: float = 1e-12) -> np.ndarray:
 
 
 def on_policy_distribution(n_states: int = N_STATES) -> np.ndarray:
-    """mu(s): the fraction of time spent in s (S&B eq. 9.2-9.3), for s = 1..n_states.
+    """d_pi(s): the fraction of time spent in s (S&B eq. 9.2-9.3, their mu), for s = 1..n_states.
 
     The expected number of visits eta solves eta(s) = h(s) + sum_s' eta(s') P(s|s'),
-    with h the start distribution (all mass on state 500); mu = eta / sum(eta).
+    with h the start distribution (all mass on state 500); d_pi = eta / sum(eta).
     """
-    P, _ = transition_model(n_states)
-    h = np.zeros(n_states)
-    h[START_STATE - 1] = 1.0
-    eta = np.linalg.solve(np.eye(n_states) - P.T, h)
-    return eta / eta.sum()
+    return random_walk_mdp(n_states).state_distribution(_the_policy(n_states))
 
 
 def episode_batches(
