@@ -1,0 +1,159 @@
+"""Lecture 05's exact experiments on a finite MDP: GAE's bias and variance, V-trace's fixed point.
+
+Both use the shared :class:`~rlcourse.envs.finite_mdp.FiniteMDP`, whose exact v_pi, q_pi
+and advantages are one linear solve away, and the returns block's :func:`gae` and
+:func:`vtrace` as the estimators under test.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from typing import NamedTuple
+
+import numpy as np
+
+from rlcourse.blocks.returns import gae, vtrace
+from rlcourse.envs.finite_mdp import FiniteMDP, random_episodic_mdp
+
+# ---------------------------------------------------------------------------------------
+# GAE(lambda): bias and variance of the policy gradient it gives, against the exact one
+
+
+class GAEStats(NamedTuple):
+    """Bias and variance of the one-sample policy gradient with GAE(lambda), per lambda.
+
+    Attributes:
+        lam: the lambdas, shape ``(L,)``.
+        bias: ||E[g_hat] - g||, the error of the mean gradient estimate, ``(L,)``.
+        bias_se: its standard error (delta method), ``(L,)``.
+        var: tr Cov[g_hat], the estimator's total variance, ``(L,)``.
+        var_se: its standard error (from 20 batches of episodes), ``(L,)``.
+        n_episodes: episodes sampled (the same episodes for every lambda).
+    """
+
+    lam: np.ndarray
+    bias: np.ndarray
+    bias_se: np.ndarray
+    var: np.ndarray
+    var_se: np.ndarray
+    n_episodes: int
+
+
+def gae_experiment_mdp(seed: int = 0, critic_error: float = 1.0) -> tuple[FiniteMDP, np.ndarray, np.ndarray]:
+    """(mdp, pi, v_hat): a random episodic MDP that starts in state 0, a random policy and a
+    deliberately wrong critic v_hat = v_pi + e, e ~ N(0, (critic_error * std(v_pi))^2) per state."""
+    base = random_episodic_mdp(6, 3, seed=seed, p_end=0.15, gamma=0.95)
+    mdp = dataclasses.replace(base, mu0=np.eye(base.n_states)[0])
+    rng = np.random.default_rng(seed + 1)
+    pi = rng.dirichlet(np.ones(mdp.n_actions), size=mdp.n_states)
+    v = mdp.v_pi(pi)
+    v_hat = v + critic_error * rng.normal(size=v.shape) * max(v.std(), 0.1)
+    return mdp, pi, v_hat
+
+
+def gae_bias_variance(lams, n_episodes: int = 20_000, seed: int = 0, critic_error: float = 1.0) -> GAEStats:
+    """Measure the bias and variance of g_hat = grad log pi(A_0|S_0) A_hat_0 for each lambda.
+
+    S_0 is fixed; A_hat_0 is GAE(lambda) of the episode's first step with the imperfect
+    critic v_hat, and the policy is a tabular softmax, whose score at S_0 is
+    onehot(A_0) - pi(.|S_0). The exact gradient g = sum_a pi(a|S_0) score(a) A_pi(S_0, a)
+    comes from the MDP's exact advantage. A baseline that depends on the state only adds
+    nothing to E[g_hat], so GAE(1) = G_0 - v_hat(S_0) is unbiased whatever v_hat; lower
+    lambdas lean on v_hat and inherit its error, and in exchange sum fewer random rewards.
+    """
+    mdp, pi, v_hat = gae_experiment_mdp(seed, critic_error)
+    ep = mdp.sample_episodes(pi, n_episodes, np.random.default_rng(seed + 2), max_steps=400)
+    if np.any(ep.done & ~ep.terminated):
+        raise RuntimeError("an episode hit max_steps: raise it (the experiment needs no truncation)")
+    v = v_hat[ep.s]
+    v_next = np.where(ep.done, 0.0, np.r_[v[1:], 0.0])  # next step of the same episode; 0 if terminal
+    first = np.r_[True, ep.done[:-1]]  # the first step of every episode
+    s0 = 0
+    score = np.eye(mdp.n_actions)[ep.a[first]] - pi[s0]  # (n_episodes, A)
+    g_exact = (pi[s0][:, None] * (np.eye(mdp.n_actions) - pi[s0]) * mdp.advantage(pi)[s0][:, None]).sum(0)
+    out = {k: [] for k in ("bias", "bias_se", "var", "var_se")}
+    for lam in lams:
+        adv = gae(ep.r, v, v_next, ep.terminated, np.zeros_like(ep.terminated), mdp.gamma, lam)
+        g = score * adv[first][:, None]
+        mean, cov = g.mean(0), np.cov(g.T)
+        err = mean - g_exact
+        u = err / max(np.linalg.norm(err), 1e-12)
+        out["bias"].append(np.linalg.norm(err))
+        out["bias_se"].append(np.sqrt(u @ cov @ u / n_episodes))
+        out["var"].append(np.trace(cov))
+        batch_var = [np.trace(np.cov(b.T)) for b in np.array_split(g, 20)]
+        out["var_se"].append(np.std(batch_var, ddof=1) / np.sqrt(20))
+    return GAEStats(np.asarray(lams, dtype=float), *(np.asarray(out[k]) for k in out), n_episodes)
+
+
+# ---------------------------------------------------------------------------------------
+# V-trace: the fixed point with clipped weights
+
+
+def vtrace_target_policy(pi: np.ndarray, mu: np.ndarray, rho_bar: float) -> np.ndarray:
+    """pi_rho(a|s) proportional to min(rho_bar mu(a|s), pi(a|s)): the policy V-trace evaluates.
+
+    >>> vtrace_target_policy(np.array([[0.9, 0.1]]), np.array([[0.5, 0.5]]), 1.0)
+    array([[0.83333333, 0.16666667]])
+    """
+    w = np.minimum(rho_bar * mu, pi)
+    return w / w.sum(-1, keepdims=True)
+
+
+def vtrace_fixed_point(
+    mdp: FiniteMDP,
+    pi: np.ndarray,
+    mu: np.ndarray,
+    rho_bar: float,
+    c_bar: float,
+    n_steps: int = 2,
+    tol: float = 1e-10,
+    max_iters: int = 10_000,
+) -> np.ndarray:
+    """Iterate the *expected* n-step V-trace update V(x) <- E_mu[v_s | x_s = x] to its fixed point.
+
+    Every trajectory of ``n_steps`` steps from every start state is enumerated, with its
+    probability under mu and the MDP; :func:`~rlcourse.blocks.returns.vtrace` computes its
+    target v_s (all trajectories side by side, one column each), and the expectation is
+    their weighted sum. No sampling: the fixed point is exact up to ``tol``.
+    """
+    S, A = mdp.n_states, mdp.n_actions
+    END = S  # the terminal outcome of a step
+    P_full = np.concatenate([mdp.P, 1.0 - mdp.P.sum(-1, keepdims=True)], axis=-1)
+    cols = []  # (x0, weight, [(s, a, s_next)] * n_steps)
+    for x0 in range(S):
+        for path in itertools.product(range(A), range(S + 1), repeat=n_steps):
+            steps, w, s, alive = [], 1.0, x0, True
+            for k in range(n_steps):
+                a, s_next = path[2 * k], path[2 * k + 1]
+                if alive:
+                    w *= mu[s, a] * P_full[s, a, s_next]
+                    steps.append((s, a, s_next))
+                    alive = s_next != END
+                    s = s_next if alive else 0
+                else:  # after the end the row is padding: one fixed filler, probability 1
+                    if (a, s_next) != (0, END):
+                        w = 0.0
+                    steps.append((0, 0, END))
+            if w > 0:
+                cols.append((x0, w, steps))
+    x0 = np.array([c[0] for c in cols])
+    w = np.array([c[1] for c in cols])
+    s, a, s_next = (
+        np.array([[st[k][j] for st in (c[2] for c in cols)] for k in range(n_steps)]) for j in range(3)
+    )
+    terminated = s_next == END
+    rew = mdp.R[s, a]
+    rho = pi[s, a] / mu[s, a]
+    V = np.zeros(S)
+    for _ in range(max_iters):
+        v_pad = np.r_[V, 0.0]
+        vs = vtrace(
+            rew, V[s], v_pad[s_next], terminated, np.zeros_like(terminated), rho, mdp.gamma, rho_bar, c_bar
+        ).vs
+        V_new = np.bincount(x0, weights=w * vs[0], minlength=S) / np.bincount(x0, weights=w, minlength=S)
+        if np.max(np.abs(V_new - V)) < tol:
+            return V_new
+        V = V_new
+    return V
