@@ -149,6 +149,35 @@ def test_both_modes_give_the_same_transitions():
             np.testing.assert_array_equal(ra[name][:n], rb[name], err_msg=f"env {i}, {name}")
 
 
+@pytest.mark.parametrize(
+    ("mode", "lengths"), [(AutoresetMode.SAME_STEP, [6, 1]), (AutoresetMode.NEXT_STEP, [6, 2])]
+)
+def test_collect_until_done_stops_when_every_env_has_ended_an_episode(mode, lengths):
+    collector = RolloutCollector(scripted_envs(mode), policy_fn, value_fn)
+    rollouts = [collector.collect_until_done(), collector.collect_until_done(), collector.collect(4)]
+    # First call: env 0 terminates after 3 steps, env 1 is truncated after 6, the last row.
+    # Second: env 0's 4-step episode ends at its 4th step, the first row (SAME_STEP) or the
+    # second (NEXT_STEP: env 1's reset step comes first, then its 1-step episode).
+    assert [len(ro.rew) for ro in rollouts[:2]] == lengths
+    for ro in rollouts[:2]:
+        done = ro.terminated | ro.truncated
+        assert done.any(0).all() and done[-1].any()
+    for i, script in enumerate(SCRIPTS):  # and the next rollouts carry on, v_next included
+        got = real_rows(rollouts, i)
+        want = expected_transitions(script, len(got["obs"]))
+        for name, x in want.items():
+            np.testing.assert_array_equal(got[name], x, err_msg=f"env {i}, {name}")
+
+
+def test_collect_until_done_gives_up_after_max_T_steps():
+    with pytest.raises(RuntimeError, match="1 of 2 envs ended no episode in 5 steps"):
+        RolloutCollector(scripted_envs(AutoresetMode.SAME_STEP), policy_fn).collect_until_done(max_T=5)
+    ro = RolloutCollector(scripted_envs(AutoresetMode.SAME_STEP), policy_fn).collect_until_done(max_T=6)
+    assert len(ro.rew) == 6  # env 1's 6-step episode ends exactly at the limit
+    with pytest.raises(ValueError, match="max_T must be >= 1"):
+        RolloutCollector(scripted_envs(AutoresetMode.SAME_STEP), policy_fn).collect_until_done(max_T=0)
+
+
 def test_reset_steps_do_not_leak_into_the_returns_blocks_targets():
     # GAE and bootstrapped returns on the (T, N) grid, reset steps included, give every
     # step of a finished episode the same target in both modes.

@@ -6,6 +6,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from gymnasium.wrappers.vector import RecordEpisodeStatistics
 
 from rlcourse.algos.policy_gradient import (
     ReinforceConfig,
@@ -16,6 +18,9 @@ from rlcourse.algos.policy_gradient import (
     train_reinforce,
 )
 from rlcourse.blocks.networks import mlp
+from rlcourse.blocks.rollout import make_vector_env
+
+BOTH_MODES = [AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP]
 
 
 @pytest.fixture(autouse=True)
@@ -55,34 +60,66 @@ def test_same_seed_same_returns():
     np.testing.assert_array_equal(a, b)
 
 
-def test_collected_batch_holds_whole_episodes_with_their_reward_to_go():
+@pytest.mark.parametrize("mode", BOTH_MODES)
+def test_collected_batch_holds_whole_episodes_with_their_reward_to_go(mode):
     torch.manual_seed(0)
-    env = gym.make_vec("CartPole-v1", num_envs=3, vectorization_mode="vector_entry_point")
-    env.reset(seed=0)
+    env = make_vector_env("CartPole-v1", 3, seed=0, autoreset_mode=mode)
     batch = collect_episodes(env, mlp([4, 8, 2]), None, 0.9, False, np.random.default_rng(0))
     lengths = batch.returns.astype(int)  # +1 per step: the return is the length
-    assert len(batch.obs) == lengths.sum() == len(batch.ret)
-    # Episode-major: the first episode's reward-to-go is that of `lengths[0]` ones.
-    done = np.zeros(lengths[0], bool)
-    done[-1] = True
-    np.testing.assert_allclose(
-        batch.ret[: lengths[0]].numpy(), reward_to_go(np.ones(lengths[0]), done, 0.9), rtol=1e-6
-    )
+    assert len(set(lengths)) > 1  # the envs ended at different steps: the early ones kept stepping
+    assert len(batch.obs) == len(batch.act) == lengths.sum() == len(batch.ret)
+    # Episode-major: each episode's reward-to-go is that of `length` ones, its first
+    # observation that of a fresh reset (CartPole's |s| <= 0.05).
+    start = 0
+    for length in lengths:
+        done = np.zeros(length, bool)
+        done[-1] = True
+        ret = batch.ret[start : start + length].numpy()
+        np.testing.assert_allclose(ret, reward_to_go(np.ones(length), done, 0.9), rtol=1e-6)
+        assert batch.obs[start].abs().max() <= 0.05
+        start += length
 
 
-def test_bootstrapping_at_truncation_adds_gamma_v_to_the_last_reward():
+@pytest.mark.parametrize("mode", BOTH_MODES)
+def test_bootstrapping_at_truncation_adds_gamma_v_to_the_last_reward(mode):
     # A 3-step time limit: every episode is truncated, so each last G_t is 1 + gamma v(S_T).
-    env = gym.make_vec(
-        "CartPole-v1", num_envs=2, vectorization_mode="vector_entry_point", max_episode_steps=3
-    )
-    env.reset(seed=0)
-    v_net = torch.nn.Sequential(torch.nn.Linear(4, 1))
-    torch.nn.init.zeros_(v_net[0].weight)
-    torch.nn.init.constant_(v_net[0].bias, 10.0)  # v = 10 everywhere
-    batch = collect_episodes(env, mlp([4, 8, 2]), v_net, 0.5, True, np.random.default_rng(0))
+    env = make_vector_env("CartPole-v1", 2, seed=0, autoreset_mode=mode, max_episode_steps=3)
+    batch = collect_episodes(env, mlp([4, 8, 2]), constant_v(10.0), 0.5, True, np.random.default_rng(0))
     # G_2 = 1 + 0.5 * 10 = 6, G_1 = 1 + 0.5 * 6 = 4, G_0 = 1 + 0.5 * 4 = 3.
     np.testing.assert_allclose(batch.ret.numpy(), [3.0, 4.0, 6.0] * 2)
     np.testing.assert_array_equal(batch.returns, [3.0, 3.0])  # the reported return is the env's
+
+
+class FallsAtTheTimeLimit(gym.Env):
+    """Terminates on its 3rd step, the step on which a 3-step time limit also truncates it."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(4, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.zeros(4, np.float32), 1.0, self.t == 3, False, {}
+
+
+@pytest.mark.parametrize("mode", BOTH_MODES)
+def test_no_bootstrapping_where_the_episode_also_terminated(mode):
+    # Terminated and truncated at once: S_T is terminal, v(S_T) = 0, whatever v_phi says.
+    fns = [lambda: gym.wrappers.TimeLimit(FallsAtTheTimeLimit(), max_episode_steps=3)] * 2
+    env = RecordEpisodeStatistics(SyncVectorEnv(fns, autoreset_mode=mode))
+    batch = collect_episodes(env, mlp([4, 8, 2]), constant_v(10.0), 0.5, True, np.random.default_rng(0))
+    np.testing.assert_allclose(batch.ret.numpy(), [1.75, 1.5, 1.0] * 2)  # not [3, 4, 6]
+
+
+def constant_v(value: float) -> torch.nn.Module:
+    v_net = torch.nn.Sequential(torch.nn.Linear(4, 1))
+    torch.nn.init.zeros_(v_net[0].weight)
+    torch.nn.init.constant_(v_net[0].bias, value)
+    return v_net
 
 
 def test_sample_categorical_frequencies():

@@ -23,12 +23,14 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 import torch
+from gymnasium.vector import AutoresetMode
 from torch import nn
 
 from rlcourse.blocks.evaluation import evaluate_policy
 from rlcourse.blocks.networks import mlp
 from rlcourse.blocks.progress import progress
 from rlcourse.blocks.returns import reward_to_go
+from rlcourse.blocks.rollout import RolloutCollector, make_vector_env
 from rlcourse.blocks.seeding import seed_everything
 
 # ---------------------------------------------------------------------------------------
@@ -231,7 +233,7 @@ class EpisodeBatch:
 
 
 def collect_episodes(
-    env: gym.vector.VectorEnv,
+    envs: gym.vector.VectorEnv,
     pi_net: nn.Module,
     v_net: nn.Module | None,
     gamma: float,
@@ -240,12 +242,14 @@ def collect_episodes(
 ) -> EpisodeBatch:
     """Run each of the env's copies for exactly one complete episode under pi_theta.
 
-    All copies step together; a copy whose episode has ended keeps stepping (its data is
-    masked out) until the last one ends, so the batch holds N whole episodes.
+    The rollout block steps all copies together until every one has ended an episode; a
+    copy that ends early keeps stepping, and only its first episode enters the batch, so
+    the batch holds N whole episodes.
 
     Args:
-        env: N copies of the task (Gymnasium's NEXT_STEP autoreset); reset here, unseeded,
-            so that its generator carries on from the seeded first reset.
+        envs: N copies of the task, as :func:`~rlcourse.blocks.rollout.make_vector_env`
+            builds them (either autoreset mode); reset here, unseeded, so that their
+            generators carry on from the seeded first reset.
         pi_net: the policy network, observation -> logits.
         v_net: the value network, used only to bootstrap at truncation (may be None).
         gamma: discount factor of the reward-to-go.
@@ -255,41 +259,31 @@ def collect_episodes(
     Returns:
         The :class:`EpisodeBatch`.
     """
-    n = env.num_envs
-    obs, _ = env.reset()
-    alive = np.ones(n, dtype=bool)
-    O, A, R, D, M = [], [], [], [], []
-    episode_return = np.zeros(n)
-    while alive.any():
-        with torch.no_grad():
-            logits = pi_net(torch.as_tensor(obs, dtype=torch.float32)).numpy()
-        act = sample_categorical(logits, rng)
-        next_obs, rew, terminated, truncated, _ = env.step(act)
-        rew = rew.astype(np.float64)
-        episode_return += np.where(alive, rew, 0.0)
-        if bootstrap_truncated and v_net is not None and np.any(truncated & alive):
-            # The task goes on past the time limit: the return after S_T is v(S_T), not 0.
-            # (Stable-Baselines3 handles timeouts the same way.) With NEXT_STEP autoreset,
-            # next_obs is still the final observation S_T here.
-            with torch.no_grad():
-                v_T = v_net(torch.as_tensor(next_obs, dtype=torch.float32)).squeeze(-1).numpy()
-            rew = np.where(truncated, rew + gamma * v_T, rew)
-        O.append(obs)
-        A.append(act)
-        R.append(np.where(alive, rew, 0.0))
-        D.append(terminated | truncated)
-        M.append(alive.copy())
-        alive &= ~(terminated | truncated)
-        obs = next_obs
-    O_, A_, R_, D_, M_ = (np.stack(x) for x in (O, A, R, D, M))  # (T, N, ...)
-    ret = reward_to_go(R_, D_ | ~M_, gamma)
-    # Transpose to episode-major order so each episode's steps are contiguous.
-    O_, A_, ret, M_ = O_.swapaxes(0, 1), A_.swapaxes(0, 1), ret.swapaxes(0, 1), M_.swapaxes(0, 1)
+
+    def policy_fn(obs: torch.Tensor) -> tuple[torch.Tensor, None]:
+        return torch.from_numpy(sample_categorical(pi_net(obs).numpy(), rng)), None
+
+    bootstrap = bootstrap_truncated and v_net is not None
+    value_fn = (lambda obs: v_net(obs).squeeze(-1)) if bootstrap else None
+    ro = RolloutCollector(envs, policy_fn, value_fn).collect_until_done()  # (T, N) grid
+    rew = ro.rew.numpy().astype(np.float64)
+    trunc = ro.truncated.numpy()
+    done = ro.terminated.numpy() | trunc
+    # Env i's first episode: its real steps up to and including its first end.
+    first = ro.mask.numpy() & (np.cumsum(done, axis=0) - done == 0)
+    returns = np.where(first, rew, 0.0).sum(0)  # the reported return is the env's
+    if bootstrap:
+        # The task goes on past the time limit: the return after S_T is v(S_T), not 0.
+        # (Stable-Baselines3 handles timeouts the same way.) v_next is 0 where terminated.
+        rew = np.where(trunc, rew + gamma * ro.v_next.numpy(), rew)
+    ret = reward_to_go(np.where(first, rew, 0.0), done | ~first, gamma)
+    # Episode-major order (transpose to (N, T)), so that each episode's steps are contiguous.
+    keep = first.T
     return EpisodeBatch(
-        obs=torch.as_tensor(O_[M_], dtype=torch.float32),
-        act=torch.as_tensor(A_[M_]),
-        ret=torch.as_tensor(ret[M_], dtype=torch.float32),
-        returns=episode_return,
+        obs=ro.obs.transpose(0, 1)[torch.from_numpy(keep)],
+        act=ro.act.transpose(0, 1)[torch.from_numpy(keep)],
+        ret=torch.as_tensor(ret.T[keep], dtype=torch.float32),
+        returns=returns,
     )
 
 
@@ -387,10 +381,8 @@ def train_reinforce(
         The :class:`ReinforceResult`.
     """
     rng = seed_everything(seed)
-    env = gym.make_vec(
-        "CartPole-v1", num_envs=cfg.episodes_per_batch, vectorization_mode="vector_entry_point"
-    )
-    env.reset(seed=seed)
+    # CartPole's own vector env (far faster than N separate envs) resets in NEXT_STEP mode.
+    env = make_vector_env("CartPole-v1", cfg.episodes_per_batch, seed, autoreset_mode=AutoresetMode.NEXT_STEP)
     obs_dim, n_act = env.single_observation_space.shape[0], env.single_action_space.n
     pi_net = mlp([obs_dim, cfg.hidden, n_act])
     pi_opt = torch.optim.Adam(pi_net.parameters(), lr=cfg.pi_lr)

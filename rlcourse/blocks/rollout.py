@@ -161,12 +161,43 @@ class RolloutCollector:
         """Step every env T times and return the rollout; the next call carries on from it."""
         if T < 1:
             raise ValueError(f"T must be >= 1; got {T}")
+        return self._collect(T, max_T=T)
+
+    def collect_until_done(self, max_T: int = 100_000) -> Rollout:
+        """Step every env until each has ended at least one episode, and return the rollout.
+
+        The rollout's T is the step on which the last env's first episode end came; envs
+        that ended earlier kept stepping (into their next episode) meanwhile. This is
+        how REINFORCE (lecture 04) collects N complete episodes: made right after a
+        reset, every env starts a fresh episode at t = 0. The next call carries on.
+
+        Args:
+            max_T: the most steps to take; raises ``RuntimeError`` if some env has not
+                ended an episode by then.
+
+        >>> envs = make_vector_env("CartPole-v1", n_envs=3, seed=0)
+        >>> push_left = lambda obs: (torch.zeros(len(obs), dtype=torch.long), None)
+        >>> ro = RolloutCollector(envs, push_left).collect_until_done()
+        >>> done = ro.terminated | ro.truncated  # every env ended; the last one at the last step
+        >>> bool(done.any(0).all()), bool(done[-1].any()), bool(done[:-1].any(0).all())
+        (True, True, False)
+        """
+        if max_T < 1:
+            raise ValueError(f"max_T must be >= 1; got {max_T}")
+        return self._collect(None, max_T)
+
+    def _collect(self, T: int | None, max_T: int) -> Rollout:
+        # T steps, or (T None) until every env has ended an episode, in at most max_T steps.
         N = self.n_envs
         steps: dict[str, list] = {k: [] for k in ("obs", "act", "logp", "rew", "term", "trunc", "v", "mask")}
-        v_final = torch.zeros(T, N, device=self.device)  # v(final obs) where truncated (SAME_STEP)
+        finals = []  # (t, envs truncated at t, v of their final obs): SAME_STEP only
         ep_ret, ep_len = [], []
+        ended = np.zeros(N, dtype=bool)  # each env has ended an episode in this rollout
+        t = 0
         with torch.no_grad():  # a rollout is data; the loss recomputes what needs gradients
-            for t in range(T):
+            while (t < T) if T is not None else not ended.all():
+                if t == max_T:
+                    raise RuntimeError(f"{int((~ended).sum())} of {N} envs ended no episode in {max_T} steps")
                 obs = self._tensor(self.obs)
                 act, logp = self.policy_fn(obs)
                 act = torch.as_tensor(act, device=self.device)
@@ -191,13 +222,13 @@ class RolloutCollector:
                     cut = np.flatnonzero(trunc & ~term)
                     if cut.size and self.value_fn is not None:
                         final_obs = self._tensor(np.stack(info["final_obs"][cut]))
-                        v_final[t, torch.as_tensor(cut)] = self._check(
-                            self.value_fn(final_obs), "v", cut.size
-                        )
+                        finals.append((t, cut, self._check(self.value_fn(final_obs), "v", cut.size)))
                 if "_episode" in info:  # RecordEpisodeStatistics: the episodes that ended here
-                    ended = info["_episode"]
-                    ep_ret.extend(info["episode"]["r"][ended].tolist())
-                    ep_len.extend(info["episode"]["l"][ended].tolist())
+                    ended_now = info["_episode"]
+                    ep_ret.extend(info["episode"]["r"][ended_now].tolist())
+                    ep_len.extend(info["episode"]["l"][ended_now].tolist())
+                ended |= term | trunc
+                t += 1
 
             term = torch.as_tensor(np.stack(steps["term"]), device=self.device)
             trunc = torch.as_tensor(np.stack(steps["trunc"]), device=self.device)
@@ -207,6 +238,9 @@ class RolloutCollector:
                 v_last = self._check(self.value_fn(self._tensor(self.obs)), "v", N)
                 v_next = torch.cat([v[1:], v_last[None]])  # v(S_{t+1}) = the next row's v(S_t)...
                 if self.mode is AutoresetMode.SAME_STEP:
+                    v_final = torch.zeros_like(v_next)  # v(final obs) where truncated
+                    for t_cut, cut, v_cut in finals:
+                        v_final[t_cut, torch.as_tensor(cut)] = v_cut
                     v_next = torch.where(trunc, v_final, v_next)  # ...but not across a reset
                 v_next = torch.where(term, torch.zeros_like(v_next), v_next)  # a terminal state is worth 0
 
