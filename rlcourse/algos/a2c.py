@@ -37,7 +37,7 @@ from rlcourse.blocks.seeding import seed_everything
 
 @dataclass(frozen=True)
 class A2CConfig:
-    """Hyperparameters of A2C. The defaults solve CartPole-v1 in a few tens of thousands of steps."""
+    """Hyperparameters of A2C. The defaults solve CartPole-v1 in 25k-100k env steps (lecture 05)."""
 
     total_steps: int = 100_000
     """Env-step budget over all N envs (typical 1e5 for CartPole, 1e7 for Atari)."""
@@ -55,12 +55,16 @@ class A2CConfig:
     """Adam step size alpha, shared by actor and critic (typical 3e-4-3e-3)."""
     vf_coef: float = 0.5
     """c_v, the value loss's weight in the total loss (typical 0.25-1)."""
-    ent_coef: float = 0.0
-    """c_H, the entropy bonus's weight (typical 0-0.01; > 0 keeps pi from collapsing early)."""
+    ent_coef: float = 0.01
+    """c_H, the entropy bonus's weight (typical 0-0.01; Mnih et al. 2016 use 0.01). It keeps pi
+    from collapsing onto a brittle deterministic policy before the critic is good."""
     max_grad_norm: float | None = 0.5
     """Clip the gradient's global norm to this (None: no clipping; typical 0.5)."""
-    normalize_adv: bool = True
-    """Standardise the batch's advantages to mean 0, std 1 (a common option, not in the paper)."""
+    normalize_adv: bool = False
+    """Standardise the batch's advantages to mean 0, std 1 (an option of PPO code, not in the A2C
+    paper, off in Stable-Baselines3's A2C). Off here: rescaled to unit variance, the advantages
+    keep the policy step large even once nearly every episode reaches CartPole's time limit,
+    and the policy drifts away from a solution it had found."""
     hidden: tuple[int, ...] = (64, 64)
     """Hidden widths of the separate policy and value networks."""
 

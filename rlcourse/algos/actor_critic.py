@@ -51,7 +51,8 @@ def td_error(r: torch.Tensor, v: torch.Tensor, v_next: torch.Tensor, terminated:
     >>> float(td_error(torch.tensor(1.0), torch.tensor(2.0), torch.tensor(4.0), torch.tensor(False), 0.5))
     1.0
     """
-    return r + gamma * (~torch.as_tensor(terminated)) * v_next.detach() - v
+    not_term = (~torch.as_tensor(terminated, dtype=torch.bool)).to(v.dtype)  # bool * float is float32
+    return r + gamma * not_term * v_next.detach() - v
 
 
 def one_step_ac_losses(
