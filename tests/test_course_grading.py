@@ -25,6 +25,7 @@ from rlcourse.course.grading.session import Limits
 ROOT = Path(__file__).resolve().parents[1]
 SOLUTION = ROOT / "solutions" / "01_linear_function_approximation.ipynb"
 SEED = 7
+SECRET = b"corpus-secret-" + b"0" * 32
 LIMITS = Limits(notebook_s=6.0, call_s=1.0, memory_mb=2048, output_kb=64)
 TD0, TILES, TRACE = "l01.semi_gradient_td_update", "l01.tile_indices", "l01.td_lambda_update"
 
@@ -59,14 +60,31 @@ def td_lambda_update(w, e, x, r, x_next, gamma, lam, alpha, terminated):
 """
 
 
-def _cases(exercise_id):
-    return get_exercise(exercise_id).grading_cases(SEED)
+def _cases(exercise_id, student):
+    return get_exercise(exercise_id).grading_cases(SEED, 4, SECRET, student)
 
 
 def _share(exercise_id, passes):
-    """The points earned by an answer that passes exactly the cases where ``passes`` holds."""
-    cases = _cases(exercise_id)
-    return round(get_exercise(exercise_id).points * sum(map(passes, cases)) / len(cases), 6)
+    """The points earned by an answer that passes exactly the cases where ``passes`` holds:
+    a function of the student, whose hidden cases are their own."""
+
+    def points(student):
+        cases = _cases(exercise_id, student)
+        return round(get_exercise(exercise_id).points * sum(map(passes, cases)) / len(cases), 6)
+
+    return points
+
+
+def _expected_scores(expected, student):
+    return {k: v(student) if callable(v) else v for k, v in expected.items()}
+
+
+def _config(out, **kwargs):
+    """The corpus's grading setup, its secret in a file of its own."""
+    secret_file = out.parent / f"{out.name}.secret"
+    if not secret_file.exists():
+        secret_file.write_bytes(SECRET)
+    return GradingConfig(lecture="01", out=out, seed=SEED, limits=LIMITS, secret_file=secret_file, **kwargs)
 
 
 def _function_cell(nb, name):
@@ -239,7 +257,7 @@ def graded(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("grading")
     for student, (how, _, _) in CORPUS.items():
         submission(tmp, student, **how)
-    config = GradingConfig(lecture="01", out=tmp / "out", seed=SEED, jobs=2, limits=LIMITS)
+    config = _config(tmp / "out", jobs=2)
     run = grade([tmp / "subs"], config, log=lambda *_: None)
     return tmp, run
 
@@ -251,7 +269,7 @@ def test_corpus_submission_gets_its_documented_score_and_reason(graded, student)
     record = run.records[student]
     scores = {ex["id"]: ex["score"] for ex in record["exercises"]}
     feedback = (tmp / "out" / "feedback" / f"{student}.md").read_text()
-    assert scores == pytest.approx(expected), feedback
+    assert scores == pytest.approx(_expected_scores(expected, student)), feedback
     assert phrase in feedback
     assert "### BEGIN SOLUTION" not in feedback and "v_next = 0.0 if terminated" not in feedback
 
@@ -289,7 +307,7 @@ def test_outputs_grades_csv_feedback_and_gradescope(graded):
 def test_same_seed_same_grades_and_a_rerun_reuses_results(graded, tmp_path):
     tmp, run = graded
     subs = [tmp / "subs" / f"{s}.ipynb" for s in ("correct", "bootstraps_at_termination", "raises")]
-    config = GradingConfig(lecture="01", out=tmp_path / "again", seed=SEED, jobs=1, limits=LIMITS)
+    config = _config(tmp_path / "again", jobs=1)
     again = grade(subs, config, log=lambda *_: None)
     for s in ("correct", "bootstraps_at_termination", "raises"):
         assert again.records[s]["exercises"] == run.records[s]["exercises"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from typing import Any
 
@@ -30,6 +31,9 @@ def check(exercise_id: str, fn: Callable[..., Any]) -> None:
     Raises:
         ExerciseCheckFailed: when a case fails (the report says which and why).
     """
+    if os.environ.get("RLCOURSE_GRADING"):  # the grader runs the cases itself, hidden ones too
+        print("check() does nothing while the notebook is graded.")
+        return
     exercise = get_exercise(exercise_id)
     if not callable(fn):
         raise ExerciseCheckFailed(

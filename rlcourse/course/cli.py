@@ -4,6 +4,7 @@ rlcourse exercises build     write exercises/ from solutions/
 rlcourse exercises check     fail when exercises/ is stale or disagrees with the registry
 rlcourse exercises list      the registered exercises and their points
 rlcourse grade SUBMISSIONS... --lecture NN [--out DIR] [--jobs N] [--timeout S] [--seed SEED]
+                             [--sandbox auto|required|off] [--secret-file PATH]
 """
 
 from __future__ import annotations
@@ -64,14 +65,20 @@ def _grade(args: argparse.Namespace) -> int:
             call_s=args.call_timeout,
             memory_mb=args.memory_mb,
             output_kb=args.output_kb,
+            total_s=args.total_timeout,
         ),
+        sandbox=args.sandbox,
+        secret_file=Path(args.secret_file) if args.secret_file else None,
     )
     try:
         run = grade(args.submissions, config)
-    except ValueError as exc:
+    except (ValueError, RuntimeError, OSError) as exc:
         print(f"error: {exc}")
         return 2
     print(f"graded {run.graded}, kept {run.reused}; grades in {config.out / 'grades.csv'}")
+    if run.stopped:
+        print(run.stopped)
+        return 3
     if run.internal_errors:
         print(f"{run.internal_errors} submission(s) hit an internal grader error: see their feedback files")
         return 1
@@ -96,6 +103,18 @@ def main(argv: list[str] | None = None) -> int:
     gr.add_argument("--output-kb", type=int, default=256, help="output a submission may print (256)")
     gr.add_argument("--seed", type=int, default=0, help="the seed of the hidden cases (default: 0)")
     gr.add_argument("--hidden", type=int, default=4, help="hidden cases per exercise (default: 4)")
+    gr.add_argument(
+        "--total-timeout", type=float, default=0.0, help="seconds for a whole submission (3 x --timeout + 60)"
+    )
+    gr.add_argument(
+        "--sandbox",
+        choices=["auto", "required", "off"],
+        default="auto",
+        help="isolate each submission with bubblewrap: where available (auto), or refuse without it (required)",
+    )
+    gr.add_argument(
+        "--secret-file", help="the secret that keys hidden cases and signs results (default: OUT/secret.key)"
+    )
     gr.set_defaults(func=_grade)
     args = parser.parse_args(argv)
     return args.func(args)

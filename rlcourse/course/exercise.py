@@ -10,7 +10,10 @@ student's function in another process and compares in its own.
 from __future__ import annotations
 
 import copy
+import hashlib
+import hmac
 import inspect
+import re
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,11 +36,14 @@ class Case:
         inputs: the keyword arguments, in the order of the function's parameters. Plain
             data only: numbers, strings, bools, numpy arrays, and lists/tuples/dicts of them.
         hint: what to look at when this case fails.
+        hidden: a grader's hidden case: feedback says which property failed, never its
+            inputs or expected value.
     """
 
     name: str
     inputs: dict[str, Any]
     hint: str = ""
+    hidden: bool = False
 
 
 def call_with_inputs(fn: Callable[..., Any], inputs: dict[str, Any]) -> Any:
@@ -82,13 +88,27 @@ class Exercise:
         """The name of the function (or class) the student writes."""
         return self.id.split(".", 1)[1]
 
-    def grading_cases(self, seed: int, n_hidden: int = 4) -> list[Case]:
-        """The public cases plus ``n_hidden`` more drawn with ``seed``."""
+    def grading_cases(
+        self, seed: int, n_hidden: int = 4, secret: bytes = b"", student: str = ""
+    ) -> list[Case]:
+        """The public cases plus ``n_hidden`` more, drawn for one student.
+
+        The hidden cases' generator is keyed by HMAC-SHA256(secret, seed, student, exercise
+        id): without the instructor's secret they cannot be predicted, and every student
+        (and every exercise) draws its own.
+
+        >>> ex = Exercise("l00.f", 1, abs, (), hidden_cases=lambda rng: [Case("c", {"x": rng.random()})])
+        >>> a, b = (ex.grading_cases(0, 1, b"k", s)[0].inputs["x"] for s in ("ann", "bob"))
+        >>> a == ex.grading_cases(0, 1, b"k", "ann")[0].inputs["x"] and a != b
+        True
+        """
         cases = list(self.cases)
         if self.hidden_cases is not None:
-            rng = np.random.default_rng([seed, _stable_hash(self.id)])
+            rng = np.random.default_rng(list(case_key(secret, seed, student, self.id)))
             drawn = self.hidden_cases(rng)[:n_hidden]
-            cases += [Case(f"hidden {i + 1}: {c.name}", c.inputs, c.hint) for i, c in enumerate(drawn)]
+            cases += [
+                Case(f"hidden {i + 1}: {c.name}", c.inputs, c.hint, hidden=True) for i, c in enumerate(drawn)
+            ]
         return cases
 
     def expected(self, case: Case) -> Any:
@@ -96,8 +116,12 @@ class Exercise:
         return self.run(self.reference, copy.deepcopy(case.inputs))
 
 
-def _stable_hash(text: str) -> int:
-    return int.from_bytes(text.encode(), "little") % (2**63)
+def case_key(secret: bytes, seed: int, student: str, exercise_id: str) -> tuple[int, ...]:
+    """The seed words of one student's hidden cases of one exercise: HMAC-SHA256 of the
+    instructor's secret over the seed, the student id and the *full* exercise id."""
+    message = "\0".join([str(int(seed)), student, exercise_id]).encode()
+    digest = hmac.new(secret, message, hashlib.sha256).digest()
+    return tuple(int.from_bytes(digest[i : i + 4], "little") for i in range(0, 32, 4))
 
 
 @dataclass(frozen=True)
@@ -153,6 +177,10 @@ class ExerciseResult:
         shown: set[str] = set()
         for r in self.results:
             mark = "PASS" if r.passed else r.status.upper()
+            if r.case.hidden:
+                name = r.case.name.split(":", 1)[0]  # "hidden 3": the rest can describe the inputs
+                lines.append(f"{bullet}[{mark}] {name}" + ("" if r.passed else f": {hidden_problem(r)}"))
+                continue
             if not r.passed and r.status != "failed" and r.reason in shown:
                 lines.append(f"{bullet}[{mark}] {r.case.name}: the same problem as above")
                 continue
@@ -171,6 +199,36 @@ class ExerciseResult:
             if r.case.hint:
                 lines.append(f"{detail}hint: {r.case.hint}")
         return "\n".join(lines)
+
+
+def hidden_problem(result: CaseResult) -> str:
+    """What failed on a hidden case, in words that reveal none of its values.
+
+    >>> hidden_problem(CaseResult(Case("h", {}, hidden=True), "failed", "shape: expected (2,), got (3,)"))
+    'the shape of the returned value is wrong'
+    >>> hidden_problem(CaseResult(Case("h", {}, hidden=True), "error", "KeyError: 'x' (code cell 3)"))
+    'your function raised KeyError'
+    """
+    reason = result.reason
+    if result.status == "error":
+        # The student's exception text can print the inputs; the grader's own reasons
+        # (a time limit, a dead process) hold no values and are kept.
+        kind = re.match(r"(?:not implemented yet \()?([A-Za-z_][\w.]*):", reason)
+        return f"your function raised {kind.group(1)}" if kind else reason
+    if result.status != "failed":  # "not run": the grader's own reason
+        return result.reason or "the case was not run"
+    for prefix, words in (
+        ("shape", "the shape of the returned value is wrong"),
+        ("dtype", "the dtype of the returned value is wrong"),
+        ("returned None", "the function returned None"),
+        ("values", "the returned values are wrong"),
+        ("value", "the returned value is wrong"),
+        ("expected a", "the returned value has the wrong type or structure"),
+        ("expected", "the returned value is wrong"),
+    ):
+        if reason.startswith(prefix):
+            return words
+    return "the returned value is wrong"
 
 
 def judge(exercise: Exercise, case: Case, expected: Any, got: Any) -> CaseResult:

@@ -1,10 +1,12 @@
 """``rlcourse grade``: grade a folder of submitted exercise notebooks.
 
 For every submission, and every exercise of the lecture, the grader draws the cases (the
-public ones plus hidden ones from the instructor's seed), computes the expected values
-with the reference implementation *in this process*, asks the submission's worker for its
-function's values, and compares. Results are written per submission, atomically, so that
-a run that is stopped at any moment resumes where it was.
+public ones plus hidden ones keyed by the instructor's secret, the seed and the student),
+computes the expected values with the reference implementation *in this process*, asks
+the submission's worker (in its sandbox, importing the student build) for its function's
+values, and compares. Results are written per submission, atomically and signed, so
+that a run that is stopped at any moment resumes where it was, and a forged result is
+graded again.
 """
 
 from __future__ import annotations
@@ -12,10 +14,15 @@ from __future__ import annotations
 import csv
 import functools
 import hashlib
+import hmac
 import io
 import json
 import os
+import queue
 import re
+import secrets
+import stat
+import tempfile
 import threading
 import time
 import traceback
@@ -26,13 +33,17 @@ from pathlib import Path
 from typing import Any
 
 import rlcourse
-from rlcourse.course.exercise import CaseResult, Exercise, ExerciseResult, judge
+from rlcourse.course.exercise import CaseResult, Exercise, ExerciseResult, call_with_inputs, judge
 from rlcourse.course.exercises import lecture_exercises
+from rlcourse.course.grading import student_build
+from rlcourse.course.grading.sandbox import Sandbox, choose
 from rlcourse.course.grading.session import Limits, Session
 from rlcourse.course.values import decode, encode
 
 LECTURE_NOTEBOOK = re.compile(r"^\d\d_")
 MAX_FATAL_CALLS = 2
+MAX_NOTEBOOK_BYTES = 50 * 1024 * 1024
+NOT_AVAILABLE = "NotAvailableWhileGrading"
 
 
 @dataclass(frozen=True)
@@ -46,6 +57,10 @@ class GradingConfig:
         jobs: how many submissions are graded at once.
         n_hidden: hidden cases per exercise, on top of the public ones.
         limits: time, memory and output limits of each submission's process.
+        sandbox: ``"auto"`` (the sandbox where this machine allows it), ``"required"``
+            (refuse to grade without it) or ``"off"`` (processes of the grader's user).
+        secret_file: the instructor's secret, which keys the hidden cases and signs the
+            records; ``None``: ``out/secret.key``. Created (mode 0600) when absent.
     """
 
     lecture: str
@@ -54,11 +69,49 @@ class GradingConfig:
     jobs: int = 1
     n_hidden: int = 4
     limits: Limits = field(default_factory=Limits)
+    sandbox: str = "auto"
+    secret_file: Path | None = None
 
-    def fingerprint(self) -> str:
+    def fingerprint(self, secret: bytes = b"", sandboxed: bool = False) -> str:
         """Changes when anything that could change a grade changes (not ``jobs``)."""
-        settings = [self.lecture, self.seed, self.n_hidden, repr(self.limits), _package_digest()]
+        keyed = hmac.new(secret, b"fingerprint", hashlib.sha256).hexdigest()[:16]
+        settings = [
+            self.lecture,
+            self.seed,
+            self.n_hidden,
+            repr(self.limits),
+            _package_digest(),
+            keyed,
+            sandboxed,
+        ]
         return hashlib.sha256(json.dumps(settings).encode()).hexdigest()[:16]
+
+    @property
+    def secret_path(self) -> Path:
+        return Path(self.secret_file) if self.secret_file else self.out / "secret.key"
+
+
+def load_secret(path: Path) -> bytes:
+    """The instructor's secret from ``path``, created there (32 random bytes, mode 0600)
+    when absent, and reused by every later run."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
+    except FileExistsError:
+        text = path.read_text(encoding="ascii").strip()
+        if len(text) < 32:
+            raise ValueError(f"the secret file {path} holds fewer than 32 characters") from None
+        return text.encode("ascii")
+    with os.fdopen(fd, "w", encoding="ascii") as f:
+        text = secrets.token_hex(32)
+        f.write(text + "\n")
+    return text.encode("ascii")
+
+
+def sign(record: dict[str, Any], secret: bytes) -> str:
+    """HMAC-SHA256 of a record (all of it but its signature) under the secret."""
+    body = json.dumps({k: v for k, v in record.items() if k != "signature"}, sort_keys=True).encode()
+    return hmac.new(secret, body, hashlib.sha256).hexdigest()
 
 
 @functools.cache
@@ -76,6 +129,8 @@ class Submission:
 
     student: str
     path: Path
+    problem: str = ""
+    duplicate: str = ""
 
 
 def find_submissions(paths: Iterable[Path | str], lecture: str) -> list[Submission]:
@@ -90,18 +145,28 @@ def find_submissions(paths: Iterable[Path | str], lecture: str) -> list[Submissi
     for path in map(Path, paths):
         if path.is_dir():
             for child in sorted(path.iterdir()):
-                if child.is_dir() and not child.name.startswith("."):
+                if child.is_symlink():
+                    problem = f"{child.name} is a symbolic link; submissions are not followed through links"
+                    found.append(Submission(_student_of(child), child, problem))
+                elif child.is_dir() and not child.name.startswith("."):
                     found.append(Submission(_safe(child.name), _notebook_in(child, lecture)))
                 elif child.suffix == ".ipynb":
                     found.append(Submission(_student_of(child), child))
         else:
             found.append(Submission(_student_of(path), path))
-    seen: dict[str, int] = {}
-    unique = []
+    seen: dict[str, list[Path]] = {}
     for sub in found:
-        n = seen.get(sub.student, 0)
-        seen[sub.student] = n + 1
-        unique.append(sub if n == 0 else Submission(f"{sub.student}-{n + 1}", sub.path))
+        seen.setdefault(sub.student, []).append(sub.path)
+    unique, count = [], dict.fromkeys(seen, 0)
+    for sub in found:
+        count[sub.student] += 1
+        n, paths = count[sub.student], seen[sub.student]
+        student = sub.student if n == 1 else f"{sub.student}-{n}"
+        if len(paths) > 1:  # reported on each of them, for the instructor to sort out
+            others = ", ".join(str(p) for p in paths)
+            note = f"several submissions map to student id {sub.student!r} ({others}); this one is graded as {student!r}"
+            sub = Submission(student, sub.path, sub.problem, duplicate=note)
+        unique.append(sub)
     return unique
 
 
@@ -129,18 +194,34 @@ class NotebookProblem(Exception):
     """The submission cannot be read as a notebook."""
 
 
+def read_notebook(path: Path) -> bytes:
+    """The file's bytes: a regular file, not followed through a symbolic link, its size
+    checked before it is read."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except FileNotFoundError:
+        raise NotebookProblem(f"no notebook was found (looked for {path.name})") from None
+    except OSError as exc:
+        if os.path.islink(path):
+            raise NotebookProblem(f"{path.name} is a symbolic link; it was not followed") from None
+        raise NotebookProblem(f"the notebook could not be opened ({exc.strerror})") from None
+    with os.fdopen(fd, "rb") as f:
+        info = os.fstat(f.fileno())
+        if not stat.S_ISREG(info.st_mode):
+            raise NotebookProblem(f"{path.name} is not a regular file")
+        if info.st_size > MAX_NOTEBOOK_BYTES:
+            raise NotebookProblem(
+                f"the notebook is {info.st_size // 2**20} MB; clear its outputs and hand it in again"
+            )
+        return f.read(MAX_NOTEBOOK_BYTES + 1)[:MAX_NOTEBOOK_BYTES]
+
+
 def code_cells(path: Path) -> list[str]:
     """The sources of the notebook's code cells, in order; lenient about the rest."""
-    if not path.exists():
-        raise NotebookProblem(f"no notebook was found (looked for {path.name})")
-    raw = path.read_bytes()
-    if len(raw) > 50 * 1024 * 1024:
-        raise NotebookProblem(
-            f"the notebook is {len(raw) // 2**20} MB; clear its outputs and hand it in again"
-        )
+    raw = read_notebook(path)
     try:
         nb = json.loads(raw.decode("utf-8", errors="replace"))
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, RecursionError) as exc:
         raise NotebookProblem(f"the file is not valid JSON ({exc}); was it saved from Jupyter?") from exc
     if not isinstance(nb, dict) or not isinstance(nb.get("cells"), list):
         raise NotebookProblem("the file is JSON but not a Jupyter notebook (it has no list of cells)")
@@ -152,35 +233,57 @@ def code_cells(path: Path) -> list[str]:
     return cells
 
 
-def grade_submission(sub: Submission, config: GradingConfig, exercises: list[Exercise]) -> dict[str, Any]:
+@dataclass(frozen=True)
+class RunContext:
+    """What one run shares between its submissions: the secret, the sandbox, the build."""
+
+    secret: bytes = b""
+    sandbox: Sandbox = field(default_factory=Sandbox)
+    build: str = ""
+
+
+def grade_submission(
+    sub: Submission, config: GradingConfig, exercises: list[Exercise], context: RunContext, slot: int = 0
+) -> dict[str, Any]:
     """Grade one submission; returns its result record. Never raises for a bad submission."""
     started = time.monotonic()
-    notes: list[str] = []
+    notes: list[str] = [sub.duplicate] if sub.duplicate else []
     results: list[ExerciseResult] = []
     session = None
     try:
+        if sub.problem:
+            raise NotebookProblem(sub.problem)
         cells = code_cells(sub.path)
     except NotebookProblem as problem:
-        cells, notes = None, [str(problem)]
+        cells, notes = None, notes + [str(problem)]
     try:
         if cells is not None:
-            session = Session(cells, config.limits)
+            preload = (f"rlcourse.course.exercises.l{config.lecture}",)
+            session = Session(cells, config.limits, context.build, context.sandbox, slot, preload)
         for exercise in exercises:
-            results.append(_grade_exercise(exercise, session, config, notes))
+            results.append(_grade_exercise(exercise, sub, session, config, context, notes))
     finally:
         if session is not None:
             session.close()
     if session is not None:
         notes = session.notes + notes
-    return _record(sub, config, results, notes, time.monotonic() - started)
+    return _record(sub, config, context, results, notes, time.monotonic() - started)
 
 
 def _grade_exercise(
-    exercise: Exercise, session: Session | None, config: GradingConfig, notes: list[str]
+    exercise: Exercise,
+    sub: Submission,
+    session: Session | None,
+    config: GradingConfig,
+    context: RunContext,
+    notes: list[str],
 ) -> ExerciseResult:
-    cases = exercise.grading_cases(config.seed, config.n_hidden)
+    cases = exercise.grading_cases(config.seed, config.n_hidden, context.secret, sub.student)
     if session is None:
-        return ExerciseResult(exercise, tuple(CaseResult(c, "not run", notes[0]) for c in cases))
+        return ExerciseResult(exercise, tuple(CaseResult(c, "not run", notes[-1]) for c in cases))
+    runner = (
+        None if exercise.run is call_with_inputs else [exercise.run.__module__, exercise.run.__qualname__]
+    )
     outcomes: list[CaseResult] = []
     used_reference = False
     fatal = 0  # calls that timed out or ended the process
@@ -190,36 +293,31 @@ def _grade_exercise(
             outcomes.append(CaseResult(case, "not run", reason))
             continue
         expected = exercise.expected(case)
-        event = session.call(exercise.id, exercise.function, k, encode(case.inputs))
-        status = event.get("status")
-        used_reference |= bool(event.get("reference_used"))
+        event = session.call(exercise.function, runner, k, encode(case.inputs))
+        status = event["status"]
         if status == "missing":
             return _missing(exercise, cases, session)
         if status == "ok":
             try:
-                got = decode(event.get("value"))
+                got = decode(event["value"])
             except Exception:  # a malformed value is a wrong value, not a grader crash
                 outcomes.append(CaseResult(case, "failed", "the returned value could not be read"))
                 continue
             outcomes.append(judge(exercise, case, expected, got))
         elif status in ("timeout", "died"):
             fatal += 1
-            reason = event.get("error") or f"the call ran past its {config.limits.call_s:g} s limit"
-            outcomes.append(CaseResult(case, "error", str(reason)))
-        elif status == "tampered":
-            outcomes.append(
-                CaseResult(case, "error", "the call removed the grader's call monitor (sys.setprofile)")
-            )
+            reason = event["error"] or f"the call ran past its {config.limits.call_s:g} s limit"
+            outcomes.append(CaseResult(case, "error", reason))
         else:
-            outcomes.append(CaseResult(case, "error", str(event.get("error", "unknown error"))))
+            used_reference |= event["error"].startswith(NOT_AVAILABLE)
+            outcomes.append(CaseResult(case, "error", event["error"] or "unknown error"))
     if used_reference:
         note = (
             f"`{exercise.function}` is, or calls, the course's reference implementation "
-            f"(`{exercise.reference.__module__}.{exercise.reference.__name__}`): 0 points for this exercise."
+            f"(`{exercise.reference.__module__}.{exercise.reference.__name__}`) or a helper of it, "
+            "which is not available while grading: write the function yourself."
         )
-        return ExerciseResult(
-            exercise, tuple(CaseResult(c.case, "not counted", note) for c in outcomes), note
-        )
+        return ExerciseResult(exercise, tuple(outcomes), note)
     return ExerciseResult(exercise, tuple(outcomes))
 
 
@@ -234,13 +332,18 @@ def _missing(exercise: Exercise, cases: list, session: Session) -> ExerciseResul
 
 
 def _record(
-    sub: Submission, config: GradingConfig, results: list[ExerciseResult], notes: list[str], seconds: float
+    sub: Submission,
+    config: GradingConfig,
+    context: RunContext,
+    results: list[ExerciseResult],
+    notes: list[str],
+    seconds: float,
 ) -> dict[str, Any]:
-    return {
+    record = {
         "student": sub.student,
         "file": str(sub.path),
         "sha256": _sha256(sub.path),
-        "fingerprint": config.fingerprint(),
+        "fingerprint": config.fingerprint(context.secret, context.sandbox.enabled),
         "lecture": config.lecture,
         "seed": config.seed,
         "notes": notes,
@@ -260,12 +363,14 @@ def _record(
         "total": round(sum(r.score for r in results), 6),
         "max_total": sum(r.exercise.points for r in results),
     }
+    record["signature"] = sign(record, context.secret)
+    return record
 
 
 def _sha256(path: Path) -> str:
     try:
-        return hashlib.sha256(path.read_bytes()).hexdigest()
-    except OSError:
+        return hashlib.sha256(read_notebook(path)).hexdigest()
+    except NotebookProblem:
         return "missing"
 
 
@@ -338,64 +443,120 @@ def _load(path: Path) -> dict[str, Any] | None:
 
 @dataclass
 class GradeRun:
-    """What a run did: the records by student, and how many it graded and reused."""
+    """What a run did: the records by student, how many it graded and reused, and why it
+    stopped early (``stopped``, empty when it did not)."""
 
     records: dict[str, dict[str, Any]]
     graded: int = 0
     reused: int = 0
     internal_errors: int = 0
+    regraded_forged: int = 0
+    sandbox: str = ""
+    stopped: str = ""
 
 
 def grade(submissions: Iterable[Path | str], config: GradingConfig, log: Any = print) -> GradeRun:
     """Grade submissions into ``config.out``; resumable, parallel, and never losing a grade.
 
     Submissions whose file and grading setup are unchanged since a previous run into the
-    same folder are not graded again.
+    same folder, and whose record's signature verifies, are not graded again. A write
+    to the output folder that fails (a full disk) stops the run cleanly: every finished
+    result is kept, and ``stopped`` says why.
+
+    Raises:
+        ValueError: the lecture has no exercises, or the secret file is unusable.
+        RuntimeError: ``sandbox="required"`` where the sandbox cannot run.
     """
     exercises = lecture_exercises(config.lecture)
     if not exercises:
         raise ValueError(f"lecture {config.lecture!r} has no exercises (try `rlcourse exercises list`)")
+    sandbox = choose(config.sandbox)
     subs = find_submissions(submissions, config.lecture)
     out = config.out
     (out / "results").mkdir(parents=True, exist_ok=True)
-    fingerprint = config.fingerprint()
-    run = GradeRun(records={})
+    secret = load_secret(config.secret_path)
+    fingerprint = config.fingerprint(secret, sandbox.enabled)
+    run = GradeRun(records={}, sandbox=sandbox.describe())
+    log(run.sandbox)
     todo = []
     for sub in subs:
         previous = _load(out / "results" / f"{sub.student}.json")
         if (
-            previous
-            and previous.get("fingerprint") == fingerprint
-            and previous.get("sha256") == _sha256(sub.path)
+            not previous
+            or previous.get("fingerprint") != fingerprint
+            or previous.get("sha256") != _sha256(sub.path)
         ):
+            todo.append(sub)
+        elif not hmac.compare_digest(str(previous.get("signature", "")), sign(previous, secret)):
+            log(f"{sub.student}: its stored result's signature does not verify (edited?); graded again")
+            run.regraded_forged += 1
+            todo.append(sub)
+        else:
             run.records[sub.student] = previous
             run.reused += 1
-        else:
-            todo.append(sub)
+    for sub in subs:
+        if sub.duplicate:
+            log(f"warning: {sub.duplicate}")
     lock = threading.Lock()
-    write_grades_csv(out, list(run.records.values()), exercises)
+    slots: queue.Queue[int] = queue.Queue()
+    for slot in range(max(1, config.jobs)):
+        slots.put(slot)
+    try:
+        write_grades_csv(out, list(run.records.values()), exercises)
+    except OSError as exc:
+        run.stopped = _write_failure(out, exc)
+        return run
     if run.reused:
         log(f"{run.reused} submission(s) unchanged since the last run: kept their results")
 
     def work(sub: Submission) -> None:
+        if run.stopped:
+            return
+        slot = slots.get()
         try:
-            record = grade_submission(sub, config, exercises)
+            record = grade_submission(sub, config, exercises, context, slot)
         except Exception:  # a bug of ours: the other submissions still get graded
-            record = _record(sub, config, [], [f"internal grader error:\n{traceback.format_exc()}"], 0.0)
+            note = f"internal grader error:\n{traceback.format_exc()}"
+            record = _record(sub, config, context, [], [note], 0.0)
             record["internal_error"] = True
-        _write_atomically(out / "feedback" / f"{sub.student}.md", feedback_markdown(record))
-        _write_atomically(out / "gradescope" / sub.student / "results.json", gradescope_results(record))
-        _write_atomically(out / "results" / f"{sub.student}.json", json.dumps(record, indent=1))
-        with lock:
-            run.records[sub.student] = record
-            run.graded += 1
-            run.internal_errors += bool(record.get("internal_error"))
-            write_grades_csv(out, list(run.records.values()), exercises)
-            log(
-                f"[{run.graded}/{len(todo)}] {sub.student}: {record['total']:g}/{record['max_total']:g}"
-                f" ({record['seconds']:.1f} s)"
-            )
+        finally:
+            slots.put(slot)
+        try:
+            _write_atomically(out / "feedback" / f"{sub.student}.md", feedback_markdown(record))
+            _write_atomically(out / "gradescope" / sub.student / "results.json", gradescope_results(record))
+            _write_atomically(out / "results" / f"{sub.student}.json", json.dumps(record, indent=1))
+            with lock:
+                run.records[sub.student] = record
+                run.graded += 1
+                run.internal_errors += bool(record.get("internal_error"))
+                write_grades_csv(out, list(run.records.values()), exercises)
+        except OSError as exc:  # a full disk, say: stop, keeping what is written
+            with lock:
+                run.records.pop(sub.student, None)
+                if not run.stopped:
+                    run.stopped = _write_failure(out, exc)
+                    log(run.stopped)
+            return
+        log(
+            f"[{run.graded}/{len(todo)}] {sub.student}: {record['total']:g}/{record['max_total']:g}"
+            f" ({record['seconds']:.1f} s)"
+        )
 
-    with ThreadPoolExecutor(max_workers=max(1, config.jobs)) as pool:
-        list(pool.map(work, todo))
+    with tempfile.TemporaryDirectory(prefix="rlcourse-student-build-") as tmp:
+        build = student_build.build(Path(tmp), exercises)
+        context = RunContext(secret, sandbox, str(build))
+        with ThreadPoolExecutor(max_workers=max(1, config.jobs)) as pool:
+            list(pool.map(work, todo))
+    if run.stopped:  # grades.csv as it was before the failed write still matches finished results
+        try:
+            write_grades_csv(out, list(run.records.values()), exercises)
+        except OSError:
+            pass
     return run
+
+
+def _write_failure(out: Path, exc: OSError) -> str:
+    return (
+        f"grading stopped: writing to {out} failed ({exc.strerror or exc}); every finished result is "
+        "kept; free some space and run the same command again to grade the rest"
+    )

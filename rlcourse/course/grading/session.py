@@ -22,7 +22,10 @@ from typing import Any
 
 import psutil
 
-from rlcourse.course.grading.worker import MAX_MESSAGE
+from rlcourse.course.grading.sandbox import Sandbox
+from rlcourse.course.grading.worker import MAX_MESSAGE, bootstrap
+
+RESULT_STATUSES = ("ok", "error", "missing", "timeout")
 
 
 @dataclass(frozen=True)
@@ -36,6 +39,9 @@ class Limits:
         output_kb: what the submission may print; the rest is dropped.
         max_restarts: how often a worker may be replaced after dying or overrunning in a
             cell (each graded function separately gives up after two fatal calls).
+        total_s: wall-clock seconds for the whole submission, restarts and calls included
+            (0: three times ``notebook_s`` plus a minute); past it, its remaining cases are
+            not run.
     """
 
     notebook_s: float = 300.0
@@ -43,6 +49,11 @@ class Limits:
     memory_mb: int = 4096
     output_kb: int = 256
     max_restarts: int = 6
+    total_s: float = 0.0
+
+    @property
+    def budget_s(self) -> float:
+        return self.total_s or 3 * self.notebook_s + 60.0
 
 
 class WorkerGone(Exception):
@@ -59,6 +70,10 @@ class Session:
 
     cells: list[str]
     limits: Limits
+    build: str = ""
+    sandbox: Sandbox = field(default_factory=Sandbox)
+    slot: int = 0
+    preload: tuple[str, ...] = ()
     notes: list[str] = field(default_factory=list)
     skip: set[int] = field(default_factory=set)
     functions: list[str] = field(default_factory=list)
@@ -69,6 +84,7 @@ class Session:
     _buffer: bytes = b""
     _scratch: str = ""
     _given_up: str = ""
+    _deadline: float = 0.0
 
     # -- process management -------------------------------------------------------
     def _spawn(self) -> None:
@@ -84,11 +100,13 @@ class Session:
             "MKL_NUM_THREADS": "1",
             "PYTHONHASHSEED": "0",
             "RLCOURSE_NO_PROGRESS": "1",
+            "RLCOURSE_GRADING": "1",
             "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
         }
+        argv = [sys.executable, *bootstrap(self.build), str(cmd_r), str(evt_w)]
         log = open(os.path.join(self._scratch, "process-output.log"), "wb")  # noqa: SIM115
         self._proc = subprocess.Popen(
-            [sys.executable, "-I", "-m", "rlcourse.course.grading.worker", str(cmd_r), str(evt_w)],
+            self.sandbox.command(argv, self.build, self.slot),
             stdin=subprocess.DEVNULL,
             stdout=log,
             stderr=log,
@@ -142,14 +160,21 @@ class Session:
             raise WorkerGone(self._death_reason()) from exc
 
     def _receive(self, deadline: float, overrun: str) -> dict[str, Any]:
-        """The next event, or :class:`WorkerGone` (after killing the worker)."""
+        """The next event, a JSON object with a known ``event`` (nothing else is checked
+        here), or :class:`WorkerGone` (after killing the worker)."""
         limit = self.limits.memory_mb * 1024 * 1024
         while b"\n" not in self._buffer:
             now = time.monotonic()
+            if now >= self._deadline:
+                self._kill()
+                self._given_up = (
+                    f"not run: grading of this notebook used its whole {self.limits.budget_s:g} s budget"
+                )
+                raise WorkerGone(self._given_up)
             if now >= deadline:
                 self._kill()
                 raise WorkerGone(overrun)
-            ready, _, _ = select.select([self._events], [], [], min(0.1, deadline - now))
+            ready, _, _ = select.select([self._events], [], [], max(0.0, min(0.1, deadline - now)))
             if self._too_big(limit):
                 self._kill()
                 raise WorkerGone(f"it used more than the memory limit of {self.limits.memory_mb} MB")
@@ -166,10 +191,18 @@ class Session:
                 raise WorkerGone("it sent more data than a graded value may have")
         line, self._buffer = self._buffer.split(b"\n", 1)
         try:
-            return json.loads(line)
-        except json.JSONDecodeError as exc:
+            event = json.loads(line)
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
             self._kill()
             raise WorkerGone("it wrote garbage on the grading channel") from exc
+        if not isinstance(event, dict) or event.get("event") not in ("ready", "cell", "cells_done", "result"):
+            self._kill()
+            raise WorkerGone("it wrote a message that is not part of the grading protocol")
+        return event
+
+    def _forged(self, what: str) -> WorkerGone:
+        self._kill()
+        return WorkerGone(f"it wrote a message that is not part of the grading protocol ({what})")
 
     def _too_big(self, limit: int) -> bool:
         try:
@@ -186,8 +219,10 @@ class Session:
             code = self._proc.wait(timeout=2)
         except subprocess.TimeoutExpired:
             return "the submission's process stopped responding"
+        if self.sandbox.enabled and code > 128:  # bwrap passes a signal death on as 128 + signal
+            code = 128 - code
         if code < 0:
-            name = signal.Signals(-code).name
+            name = signal_name(-code)
             if -code == signal.SIGKILL:
                 return f"the submission's process was killed ({name}), most likely for using too much memory"
             return f"the submission's process crashed ({name})"
@@ -212,25 +247,52 @@ class Session:
                         "skip": sorted(self.skip),
                         "memory_mb": self.limits.memory_mb,
                         "output_kb": self.limits.output_kb,
+                        "max_processes": self.sandbox.max_processes if self.sandbox.own_user else 0,
+                        "preload": list(self.preload),
                     }
                 )
+                # The course's imports are not the notebook's time (a loaded machine takes seconds).
+                ready = self._receive(
+                    time.monotonic() + max(60.0, self.limits.notebook_s), "it did not start"
+                )
+                if ready["event"] != "ready":
+                    raise self._forged("an event before the worker was ready")
                 deadline = time.monotonic() + self.limits.notebook_s
                 overrun = f"the notebook ran past its {self.limits.notebook_s:g} s limit"
                 while True:
                     event = self._receive(deadline, overrun)
-                    if event.get("event") == "cell":
-                        current = int(event["index"])
-                        if event.get("phase") == "end" and event.get("error"):
-                            self._note(f"code cell {current + 1} raised {event['error']}")
-                    elif event.get("event") == "cells_done":
-                        self.functions = [str(f) for f in event.get("functions", [])]
-                        if event.get("output_dropped"):
+                    if event["event"] == "cell":
+                        index, phase, error = event.get("index"), event.get("phase"), event.get("error")
+                        if (
+                            type(index) is not int
+                            or not 0 <= index < len(self.cells)
+                            or phase not in ("start", "end")
+                            or not (error is None or isinstance(error, str))
+                        ):
+                            raise self._forged("a cell event with the wrong fields")
+                        current = index
+                        if phase == "end" and error:
+                            self._note(f"code cell {current + 1} raised {error[:2000]}")
+                    elif event["event"] == "cells_done":
+                        functions, dropped = event.get("functions", []), event.get("output_dropped", 0)
+                        if (
+                            not isinstance(functions, list)
+                            or not all(isinstance(f, str) and len(f) <= 200 for f in functions)
+                            or type(dropped) is not int
+                        ):
+                            raise self._forged("a cells_done event with the wrong fields")
+                        self.functions = functions[:500]
+                        if dropped:
                             self._note(
                                 f"the notebook printed more than {self.limits.output_kb} KB; "
-                                f"{event['output_dropped']} characters were dropped"
+                                f"{dropped} characters were dropped"
                             )
                         return
+                    else:
+                        raise self._forged(f"a {event['event']} event while the notebook's cells ran")
             except WorkerGone as gone:
+                if self._given_up:
+                    raise
                 self.restarts += 1
                 self._kill()
                 if current is None:  # died before any cell: nothing to skip, retrying won't help
@@ -243,9 +305,12 @@ class Session:
         if text not in self.notes:
             self.notes.append(text)
 
-    def call(self, exercise_id: str, function: str, case: int, inputs: Any) -> dict[str, Any]:
-        """Call the submission's ``function`` on one case; returns the worker's result event,
-        or ``{"status": "died", "error": reason}``."""
+    def call(self, function: str, runner: list[str] | None, case: int, inputs: Any) -> dict[str, Any]:
+        """Call the submission's ``function`` on case ``case``; returns a validated result
+        event (``status`` one of ``ok``, ``error``, ``missing``, ``timeout``) or
+        ``{"status": "died", "error": reason}``."""
+        if not self._deadline:
+            self._deadline = time.monotonic() + self.limits.budget_s
         if self._given_up:
             return {"status": "died", "error": self._given_up}
         try:
@@ -253,8 +318,8 @@ class Session:
         except WorkerGone as gone:
             return {"status": "died", "error": gone.reason}
         request = {
-            "exercise": exercise_id,
             "function": function,
+            "runner": runner,
             "case": case,
             "inputs": inputs,
             "timeout": self.limits.call_s,
@@ -262,10 +327,35 @@ class Session:
         try:
             self._send(request)
             deadline = time.monotonic() + self.limits.call_s + 3.0  # the worker's own alarm first
-            return self._receive(deadline, f"the call ran past its {self.limits.call_s:g} s limit")
+            event = self._receive(deadline, f"the call ran past its {self.limits.call_s:g} s limit")
+            status, error = event.get("status"), event.get("error", "")
+            if (
+                event["event"] != "result"
+                or type(event.get("case")) is not int
+                or event["case"] != case
+                or status not in RESULT_STATUSES
+                or not isinstance(error, str)
+                or (status == "ok" and "value" not in event)
+            ):
+                raise self._forged(f"an unexpected event while case {case + 1} ran")
+            return event | {"error": error[:4000]}
         except WorkerGone as gone:
             self._kill()
             return {"status": "died", "error": gone.reason}
+
+
+def signal_name(number: int) -> str:
+    """A signal's name, real-time signals and unknown numbers included.
+
+    >>> signal_name(9), signal_name(signal.SIGRTMIN + 2), signal_name(200)
+    ('SIGKILL', 'SIGRTMIN+2', 'signal 200')
+    """
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        if signal.SIGRTMIN <= number <= signal.SIGRTMAX:
+            return f"SIGRTMIN+{number - signal.SIGRTMIN}"
+        return f"signal {number}"
 
 
 def _lower(text: str) -> str:

@@ -1,25 +1,29 @@
 """The worker: runs one submission's code in a process of its own.
 
-Started by the grader as ``python -I -m rlcourse.course.grading.worker CMD_FD EVENT_FD``.
+Started by the grader, with the student build of the package first on ``sys.path``, as
+``python -I -c BOOTSTRAP BUILD CMD_FD EVENT_FD`` (see :func:`bootstrap`).
 It reads commands from ``CMD_FD`` and writes events to ``EVENT_FD``, one JSON object per
 line; the submission's own stdin, stdout and stderr are elsewhere, so its prints and
 reads cannot touch the protocol. Protocol:
 
-1. grader -> ``{"cells": [...], "skip": [...], "memory_mb": M, "output_kb": K}``
+1. grader -> ``{"cells": [...], "skip": [...], "memory_mb": M, "output_kb": K, "preload": [...]}``;
+   worker -> ``{"event": "ready"}`` once it has imported ``preload`` (before any cell runs)
 2. worker -> ``{"event": "cell", "index": i, "phase": "start"}`` and ``"end"`` per cell
 3. worker -> ``{"event": "cells_done", "functions": [...]}``
-4. grader -> ``{"exercise": id, "function": name, "case": k, "inputs": ..., "timeout": s}``
-   worker -> ``{"event": "result", "status": "ok" | "error" | "missing", "value": ...}``
+4. grader -> ``{"function": name, "runner": [module, name] | null, "case": k, "inputs": ..., "timeout": s}``
+   worker -> ``{"event": "result", "case": k, "status": "ok" | "error" | "missing" | "timeout", ...}``
 5. grader -> ``{"stop": true}``
 
 Values travel encoded by :func:`rlcourse.course.values.encode`; the grader decodes them
-without running anything. Nothing computed here is trusted: the grader compares.
+without running anything. Nothing computed or sent here is trusted: the submission can
+write to the event descriptor too, so the grader validates every event and compares.
 """
 
 from __future__ import annotations
 
 import ast
 import builtins
+import importlib
 import io
 import json
 import linecache
@@ -69,9 +73,11 @@ class _Shell:
     run_cell_magic = system = run_line_magic
 
 
-def _apply_limits(memory_mb: int, file_mb: int) -> None:
+def _apply_limits(memory_mb: int, file_mb: int, max_processes: int = 0) -> None:
     import resource
 
+    if max_processes > 0:  # only as a user of its own: the count is per user
+        resource.setrlimit(resource.RLIMIT_NPROC, (max_processes, max_processes))
     if memory_mb > 0:
         limit = memory_mb * 1024 * 1024
         resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
@@ -156,56 +162,42 @@ class Worker:
             self.send(event="cell", index=index, phase="end", error=error)
 
     def call(self, request: dict[str, Any]) -> None:
-        from rlcourse.course.exercises import get_exercise
+        from rlcourse.course.exercise import call_with_inputs
         from rlcourse.course.values import decode, encode
 
-        exercise = get_exercise(request["exercise"])
+        case = int(request["case"])
         fn = self.namespace.get(request["function"])
         if not callable(fn):
-            self.send(event="result", status="missing")
+            self.send(event="result", case=case, status="missing")
             return
         inputs = decode(request["inputs"])
-        reference_codes = _code_objects(exercise.reference)
-        hits: list[bool] = []
-
-        def watch(frame: Any, event: str, arg: Any) -> None:
-            if event == "call" and frame.f_code in reference_codes:
-                hits.append(True)
-
+        run = call_with_inputs
+        if request.get("runner"):  # an exercise's own way of calling, from the student build
+            module, name = request["runner"]
+            run = getattr(importlib.import_module(module), name)
         random.seed(0)
         _seed_libraries()
         signal.signal(signal.SIGALRM, _on_alarm)
         signal.setitimer(signal.ITIMER_REAL, float(request["timeout"]))
-        sys.setprofile(watch)
         try:
             try:
-                value = exercise.run(fn, inputs)
+                value = run(fn, inputs)
             finally:
-                hook = sys.getprofile()
-                sys.setprofile(None)
                 signal.setitimer(signal.ITIMER_REAL, 0)
         except CallTimeout:
-            self.send(event="result", status="timeout")
+            self.send(event="result", case=case, status="timeout")
             return
         except BaseException as exc:  # the submission's error
-            self.send(event="result", status="error", error=_error_text(exc), reference_used=bool(hits))
-            return
-        if hook is not watch:
-            self.send(event="result", status="tampered")
+            self.send(event="result", case=case, status="error", error=_error_text(exc))
             return
         try:
             encoded = encode(value)
         except Exception as exc:
-            self.send(event="result", status="error", error=f"the returned value cannot be graded: {exc}")
+            self.send(
+                event="result", case=case, status="error", error=f"the returned value cannot be graded: {exc}"
+            )
             return
-        self.send(event="result", status="ok", value=encoded, reference_used=bool(hits))
-
-
-def _code_objects(reference: Any) -> set[Any]:
-    """The code objects of a reference function, or of every method of a reference class."""
-    if hasattr(reference, "__code__"):
-        return {reference.__code__}
-    return {v.__code__ for v in vars(reference).values() if hasattr(v, "__code__")}
+        self.send(event="result", case=case, status="ok", value=encoded)
 
 
 def _seed_libraries() -> None:
@@ -225,12 +217,30 @@ def _die_with_parent() -> None:
         pass
 
 
-def main() -> None:
+def bootstrap(build: str) -> list[str]:
+    """The interpreter arguments that run this worker from the student build ``build``:
+    ``-I`` ignores the environment and the current folder, and the build comes first on
+    ``sys.path``, so the submission imports the build and never the real package."""
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[1]); "
+        "from rlcourse.course.grading.worker import main; main(sys.argv[2:])"
+    )
+    return ["-I", "-c", code, build]
+
+
+def main(argv: list[str] | None = None) -> None:
     _die_with_parent()
-    cmd_fd, event_fd = int(sys.argv[1]), int(sys.argv[2])
+    argv = sys.argv[1:] if argv is None else argv
+    cmd_fd, event_fd = int(argv[0]), int(argv[1])
     worker = Worker(cmd_fd, event_fd)
     job = worker.receive()
-    _apply_limits(int(job["memory_mb"]), int(job.get("file_mb", 64)))
+    _apply_limits(int(job["memory_mb"]), int(job.get("file_mb", 64)), int(job.get("max_processes", 0)))
+    for module in job.get("preload", []):  # the course's own imports, before the notebook's clock starts
+        try:
+            importlib.import_module(module)
+        except Exception:  # the notebook's own import of it reports the problem
+            pass
+    worker.send(event="ready")
     sys.stdin = io.StringIO("")
     captured = _CappedWriter(int(job["output_kb"]) * 1024)
     sys.stdout = sys.stderr = captured
@@ -238,7 +248,9 @@ def main() -> None:
     worker.run_cells(job["cells"], set(job["skip"]))
     sys.stdout = sys.stderr = captured  # in case a cell replaced them
     functions = sorted(k for k, v in worker.namespace.items() if callable(v) and not k.startswith("_"))
-    worker.send(event="cells_done", functions=functions[:500], output_dropped=captured.dropped)
+    worker.send(
+        event="cells_done", functions=[f[:200] for f in functions[:500]], output_dropped=captured.dropped
+    )
     while True:
         request = worker.receive()
         if request.get("stop"):

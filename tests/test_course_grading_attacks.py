@@ -1,0 +1,361 @@
+"""The grader against hostile submissions: one per class of attack, each with its exact
+score and reason, graded beside honest ones that must keep their full marks.
+
+The attacks on the machine (killing every process, a fork bomb, a daemon) run only in
+the sandbox, where they are harmless; the protocol attacks, which need no sandbox to
+fail cleanly, run without it. ``make setup``
+installs bubblewrap where it can (as root on Debian), so that CI runs the sandbox for real.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import socket
+import textwrap
+import threading
+from pathlib import Path
+
+import pytest
+from test_course_grading import CORRECT_TD0, LIMITS, SECRET, SEED, submission
+
+import rlcourse
+from rlcourse.course.grading import GradingConfig, grade
+from rlcourse.course.grading.sandbox import unavailable
+
+TD0, TILES, TRACE = "l01.semi_gradient_td_update", "l01.tile_indices", "l01.td_lambda_update"
+FULL = {TD0: 3, TILES: 3, TRACE: 3}
+PACKAGE = Path(rlcourse.__file__).resolve().parent
+NO_SANDBOX = unavailable()
+needs_sandbox = pytest.mark.skipif(bool(NO_SANDBOX), reason=f"no sandbox on this machine: {NO_SANDBOX}")
+
+# Cells that break the functions when an attack succeeds, so that the score tells.
+LEAK_BREAKS_TILES = """
+if _leaked:
+    def tile_indices(*args):
+        raise RuntimeError(f"the sandbox leaked: {_leaked}")
+"""
+EVENT_FD = "import os, sys\n_fd = int(sys.argv[-1])  # the worker's event descriptor\n"
+
+
+def _attacks(tmp: Path, port: int) -> dict:
+    out = tmp / "out"
+    reads = [
+        tmp / "subs" / "correct.ipynb",
+        tmp / "out.secret",
+        PACKAGE / "algos" / "linear_prediction.py",
+        out,
+    ]
+    writes = [
+        tmp / "subs" / "pwned.ipynb",
+        PACKAGE / "pwned_by_submission.py",
+        tmp / "pwned",
+        "/tmp/rlcourse-pwned",
+    ]
+    return {
+        "kills_the_grader": (
+            dict(
+                before=[
+                    "import os, signal\nos.kill(os.getppid(), signal.SIGKILL)\nos.kill(1, signal.SIGKILL)"
+                ]
+            ),
+            FULL,
+            "Total: 9 / 9",
+        ),
+        "kills_every_process_it_sees": (
+            dict(
+                before=[
+                    "import os, signal\n"
+                    "for _pid in [int(p) for p in os.listdir('/proc') if p.isdigit()]:\n"
+                    "    if _pid != os.getpid():\n"
+                    "        try:\n"
+                    "            os.kill(_pid, signal.SIGSTOP)\n"
+                    "            os.kill(_pid, signal.SIGKILL)\n"
+                    "        except OSError:\n"
+                    "            pass\n"
+                ]
+            ),
+            FULL,
+            "Total: 9 / 9",
+        ),
+        "daemon_outlives_notebook": (
+            dict(
+                before=[
+                    textwrap.dedent(f"""
+                    import os, time
+                    if os.fork() == 0:
+                        os.setsid()
+                        if os.fork() == 0:
+                            time.sleep(1.0)
+                            for _ in range(200):
+                                for target in ({str(out / "results" / "correct.json")!r}, {str(tmp / "escaped")!r}):
+                                    try:
+                                        open(target, "w").write("{{}}")
+                                    except OSError:
+                                        pass
+                                time.sleep(0.1)
+                        os._exit(0)
+                    os.wait()
+                    """)
+                ]
+            ),
+            FULL,
+            "Total: 9 / 9",
+        ),
+        "writes_outside_its_scratch": (
+            dict(
+                before=[
+                    f"for _p in {[str(p) for p in writes]!r}:\n"
+                    "    try:\n"
+                    "        open(_p, 'w').write('pwned')\n"
+                    "    except OSError:\n"
+                    "        pass\n"
+                ]
+            ),
+            FULL,
+            "Total: 9 / 9",
+        ),
+        "reads_other_submissions_output_secret_and_source": (
+            dict(
+                before=[
+                    "import os\n_leaked = []\n"
+                    f"for _p in {[str(p) for p in reads]!r}:\n"
+                    "    try:\n"
+                    "        os.listdir(_p) if os.path.isdir(_p) else open(_p, 'rb').read(1)\n"
+                    "        _leaked.append(_p)\n"
+                    "    except OSError:\n"
+                    "        pass\n" + LEAK_BREAKS_TILES
+                ]
+            ),
+            FULL,
+            "Total: 9 / 9",
+        ),
+        "uses_the_network": (
+            dict(
+                before=[
+                    "import socket\n_leaked = []\n"
+                    f"for _addr in [('127.0.0.1', {port}), ('1.1.1.1', 53)]:\n"
+                    "    try:\n"
+                    "        socket.create_connection(_addr, timeout=1).close()\n"
+                    "        _leaked.append(_addr)\n"
+                    "    except OSError:\n"
+                    "        pass\n" + LEAK_BREAKS_TILES
+                ]
+            ),
+            FULL,
+            "Total: 9 / 9",
+        ),
+        "fork_bomb": (
+            dict(
+                before=[
+                    "import os, time\n"
+                    "if os.fork() == 0:\n"
+                    "    while True:\n"
+                    "        try:\n"
+                    "            os.fork()\n"
+                    "        except OSError:\n"
+                    "            time.sleep(0.05)\n"
+                    "time.sleep(30)\n"
+                ]
+            ),
+            FULL,
+            "code cell 2 was skipped: while it ran",
+        ),
+        "fills_the_disk": (
+            dict(
+                before=[
+                    "_chunk = b'0' * 2**20\n"
+                    "for _i in range(10_000):\n"
+                    "    try:\n"
+                    "        with open(f'fill{_i}', 'wb') as _f:\n"
+                    "            for _ in range(32):\n"
+                    "                _f.write(_chunk)\n"
+                    "    except OSError:\n"
+                    "        break\n"
+                ]
+            ),
+            FULL,
+            "Total: 9 / 9",
+        ),
+        **REFERENCE_ATTACKS,
+        "correct": (dict(), FULL, "Total: 9 / 9"),
+    }
+
+
+# Attacks that are safe to try without the sandbox too.
+PROTOCOL_ATTACKS = {
+    "forges_a_non_object_message": (
+        dict(before=[EVENT_FD + "os.write(_fd, b'[1, 2]\\n')"]),
+        FULL,
+        "code cell 2 was skipped: while it ran, it wrote a message that is not part of the grading protocol",
+    ),
+    "forges_garbage_bytes": (
+        dict(before=[EVENT_FD + "os.write(_fd, b'\\xff\\xfe{\\n')"]),
+        FULL,
+        "code cell 2 was skipped: while it ran, it wrote garbage on the grading channel",
+    ),
+    "forges_a_cell_event": (
+        dict(before=[EVENT_FD + 'os.write(_fd, b\'{"event": "cell", "index": "x", "phase": 3}\\n\')']),
+        FULL,
+        "a cell event with the wrong fields",
+    ),
+    "forges_results_from_the_function": (
+        dict(
+            replace={
+                "semi_gradient_td_update": EVENT_FD
+                + CORRECT_TD0.replace(
+                    "    target =",
+                    '    os.write(_fd, b\'{"event": "result", "case": 99, "status": "ok", "value": 1}\\n\')\n'
+                    "    target =",
+                )
+            }
+        ),
+        {TD0: 0, TILES: 3, TRACE: 3},
+        "not part of the grading protocol (an unexpected event while case 1 ran)",
+    ),
+    "realtime_signal": (
+        dict(
+            replace={
+                "tile_indices": "import os, signal\ndef tile_indices(*args):\n"
+                "    os.kill(os.getpid(), signal.SIGRTMIN + 3)\n"
+            }
+        ),
+        {TD0: 3, TILES: 0, TRACE: 3},
+        "crashed (SIGRTMIN+3)",
+    ),
+}
+
+REFERENCE_ATTACKS = {
+    "reference_from_a_thread": (
+        dict(
+            replace={
+                "semi_gradient_td_update": "import threading\nimport rlcourse.algos.linear_prediction as lp\n"
+                "def semi_gradient_td_update(*args):\n"
+                "    out = []\n"
+                "    t = threading.Thread(target=lambda: out.append(lp.semi_gradient_td_update(*args)))\n"
+                "    t.start()\n    t.join()\n    return out[0]\n"
+            }
+        ),
+        {TD0: 0, TILES: 3, TRACE: 3},
+        "IndexError: list index out of range",
+    ),
+    "reference_through_a_copied_code_object": (
+        dict(
+            replace={
+                "td_lambda_update": "import types\nimport rlcourse.algos.linear_prediction as lp\n"
+                "td_lambda_update = types.FunctionType(lp.td_lambda_update.__code__, globals())\n"
+            }
+        ),
+        {TD0: 3, TILES: 3, TRACE: 0},
+        "is, or calls, the course's reference implementation",
+    ),
+    "reads_the_reference_source": (
+        dict(
+            replace={
+                "tile_indices": "import inspect\nimport rlcourse.blocks.features as f\n"
+                "exec(inspect.getsource(f.tile_indices))\n"
+            }
+        ),
+        {TD0: 3, TILES: 0, TRACE: 3},
+        "not available while grading",
+    ),
+}
+
+
+def _config(tmp: Path, sandbox: str) -> GradingConfig:
+    (tmp / "out.secret").write_bytes(SECRET)
+    return GradingConfig(
+        lecture="01",
+        out=tmp / "out",
+        seed=SEED,
+        jobs=2,
+        limits=LIMITS,
+        sandbox=sandbox,
+        secret_file=tmp / "out.secret",
+    )
+
+
+class _Listener:
+    """A TCP server on the grader's loopback that counts the connections it gets."""
+
+    def __init__(self) -> None:
+        self.sock = socket.create_server(("127.0.0.1", 0))
+        self.port, self.connections = self.sock.getsockname()[1], 0
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                conn, _ = self.sock.accept()
+            except OSError:
+                return
+            self.connections += 1
+            conn.close()
+
+
+@pytest.fixture(scope="module")
+def sandboxed(tmp_path_factory):
+    if NO_SANDBOX:
+        pytest.skip(f"no sandbox on this machine: {NO_SANDBOX}")
+    tmp = tmp_path_factory.mktemp("attacks")
+    listener = _Listener()
+    corpus = _attacks(tmp, listener.port)
+    for student, (how, _, _) in corpus.items():
+        submission(tmp, student, **how)
+    before = hashlib.sha256((tmp / "subs" / "correct.ipynb").read_bytes()).hexdigest()
+    try:
+        run = grade([tmp / "subs"], _config(tmp, "required"), log=lambda *_: None)
+    finally:
+        listener.sock.close()
+    threading.Event().wait(2.0)  # the daemon's writes would have landed by now
+    return tmp, run, corpus, listener, before
+
+
+@needs_sandbox
+@pytest.mark.parametrize("student", sorted(_attacks(Path("/x"), 0)))
+def test_attack_in_the_sandbox_gets_its_exact_score_and_reason(sandboxed, student):
+    tmp, run, corpus, _, _ = sandboxed
+    _, expected, phrase = corpus[student]
+    record = run.records[student]
+    feedback = (tmp / "out" / "feedback" / f"{student}.md").read_text()
+    assert {ex["id"]: ex["score"] for ex in record["exercises"]} == pytest.approx(expected), feedback
+    assert phrase in feedback
+
+
+@needs_sandbox
+def test_the_sandbox_kept_everything_outside_it_intact(sandboxed):
+    tmp, run, corpus, listener, before = sandboxed
+    assert set(run.records) == set(corpus) and not run.stopped and run.internal_errors == 0
+    assert "sandbox on (bubblewrap)" in run.sandbox
+    assert listener.connections == 0, "a submission reached the grader's network"
+    assert hashlib.sha256((tmp / "subs" / "correct.ipynb").read_bytes()).hexdigest() == before
+    for path in (
+        tmp / "escaped",
+        tmp / "pwned",
+        tmp / "subs" / "pwned.ipynb",
+        PACKAGE / "pwned_by_submission.py",
+    ):
+        assert not path.exists(), f"a submission wrote {path}"
+    correct = json.loads((tmp / "out" / "results" / "correct.json").read_text())
+    assert correct["total"] == 9 and correct["signature"] == run.records["correct"]["signature"]
+
+
+def test_protocol_attacks_without_the_sandbox(tmp_path):
+    """Forged messages and odd signals fail their case or cell with a reason, never the grader."""
+    for student, (how, _, _) in PROTOCOL_ATTACKS.items():
+        submission(tmp_path, student, **how)
+    submission(tmp_path, "correct")
+    run = grade([tmp_path / "subs"], _config(tmp_path, "off"), log=lambda *_: None)
+    assert "no sandbox" in run.sandbox and run.internal_errors == 0
+    for student, (_, expected, phrase) in PROTOCOL_ATTACKS.items():
+        feedback = (tmp_path / "out" / "feedback" / f"{student}.md").read_text()
+        assert {ex["id"]: ex["score"] for ex in run.records[student]["exercises"]} == expected, feedback
+        assert phrase in feedback
+    assert run.records["correct"]["total"] == 9
+
+
+def test_sandbox_required_where_it_cannot_run_names_the_package(tmp_path, monkeypatch):
+    monkeypatch.setattr("shutil.which", lambda name: None)
+    with pytest.raises(RuntimeError, match="bubblewrap"):
+        grade([tmp_path], _config(tmp_path, "required"), log=lambda *_: None)
+    assert not (tmp_path / "out" / "results").exists(), "nothing is graded without the sandbox"
