@@ -1,0 +1,181 @@
+"""Lecture 07's experiments: the deterministic policy gradient on a problem with a known Q,
+score-function vs reparameterised gradients, and the critics' overestimation.
+
+Each returns plain numbers that the notebook asserts on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import nn
+
+from rlcourse.algos.ddpg import deterministic_policy_loss
+from rlcourse.blocks.returns import reward_to_go
+from rlcourse.envs.make import make_env
+
+__all__ = [
+    "DPGCheck",
+    "EstimatorStats",
+    "Overestimation",
+    "dpg_on_linear_quadratic",
+    "gradient_estimators",
+    "overestimation",
+]
+
+
+# ----------------------------------------------------------------------------------------
+# The deterministic policy gradient on a linear-quadratic one-step problem
+# ----------------------------------------------------------------------------------------
+
+
+class DPGCheck(NamedTuple):
+    """grad_theta J by the DPG theorem (autograd through Q), by central finite differences,
+    and in closed form, on the same sample of states."""
+
+    dpg: np.ndarray
+    finite_difference: np.ndarray
+    closed_form: np.ndarray
+
+
+def dpg_on_linear_quadratic(
+    theta: np.ndarray, k: np.ndarray, n_states: int = 1000, h: float = 1e-3, seed: int = 0
+) -> DPGCheck:
+    """One step, s ~ N(0, I), a = mu_theta(s) = theta^T s, reward Q(s, a) = -(a - k^T s)^2.
+
+    Q is known in closed form, so J(theta) = mean_i Q(s_i, theta^T s_i) on a fixed sample of
+    states, and its gradient is -2 mean_i s_i s_i^T (theta - k) (-2 (theta - k) in
+    expectation). The DPG estimate is the gradient of
+    :func:`rlcourse.algos.ddpg.deterministic_policy_loss` by autograd (negated), i.e.
+    mean_i grad_theta mu(s_i) grad_a Q(s_i, a)|_{a = mu(s_i)}.
+    """
+    rng = np.random.default_rng(seed)
+    s = torch.as_tensor(rng.standard_normal((n_states, len(theta))), dtype=torch.float64)
+    k_t = torch.as_tensor(k, dtype=torch.float64)
+
+    def q(obs: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return -((a[:, 0] - obs @ k_t) ** 2)
+
+    mu = nn.Linear(len(theta), 1, bias=False).double()
+    with torch.no_grad():
+        mu.weight.copy_(torch.as_tensor(theta)[None])
+    deterministic_policy_loss(q, mu, s).backward()
+    dpg = -mu.weight.grad[0].numpy()
+
+    def objective(th: np.ndarray) -> float:
+        a = s @ torch.as_tensor(th)
+        return float(q(s, a[:, None]).mean())
+
+    eye = np.eye(len(theta))
+    fd = np.array([(objective(theta + h * e) - objective(theta - h * e)) / (2 * h) for e in eye])
+    closed = (-2.0 * (s.T @ s / n_states) @ torch.as_tensor(theta - k)).numpy()
+    return DPGCheck(dpg, fd, closed)
+
+
+# ----------------------------------------------------------------------------------------
+# Score-function vs reparameterised gradient estimators
+# ----------------------------------------------------------------------------------------
+
+
+class EstimatorStats(NamedTuple):
+    """Per-sample gradient estimates of d/dmu E_{a ~ N(mu, sigma^2)}[f(a)] by two estimators."""
+
+    exact: float
+    score: np.ndarray
+    reparam: np.ndarray
+
+    def standard_error(self, which: str) -> float:
+        g = getattr(self, which)
+        return float(g.std(ddof=1) / np.sqrt(len(g)))
+
+    @property
+    def variance_ratio(self) -> float:
+        """Var(score-function) / Var(reparameterised)."""
+        return float(self.score.var(ddof=1) / self.reparam.var(ddof=1))
+
+
+def gradient_estimators(
+    mu: float = 0.0, sigma: float = 1.0, a_star: float = 1.0, n: int = 100_000, seed: int = 0
+) -> EstimatorStats:
+    """Both estimators of the gradient of J(mu) = E_{a ~ N(mu, sigma^2)}[-(a - a*)^2], by autograd.
+
+    J(mu) = -(mu - a*)^2 - sigma^2, so dJ/dmu = -2 (mu - a*). Per sample:
+
+    - score function (REINFORCE, lecture 04): f(a) d/dmu log N(a; mu, sigma^2), with a
+      drawn by ``sample()`` (no path from a to mu);
+    - reparameterised: d/dmu f(mu + sigma eps), a drawn by ``rsample()``.
+
+    For mu = 0, sigma = 1, a* = 1 their variances are 30 and 4 (by the Gaussian moments
+    E eps^2 = 1, E eps^4 = 3, E eps^6 = 15): a ratio of 7.5.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    eps = torch.randn(n, generator=gen, dtype=torch.float64)
+
+    def f(a: torch.Tensor) -> torch.Tensor:
+        return -((a - a_star) ** 2)
+
+    # One mu per sample, so that the gradient of the sum is each sample's own gradient.
+    mu_s = torch.full((n,), mu, dtype=torch.float64, requires_grad=True)
+    pi = torch.distributions.Normal(mu_s, sigma)
+    a = (mu + sigma * eps).detach()  # what sample() returns: a constant
+    (f(a) * pi.log_prob(a)).sum().backward()
+    score = mu_s.grad.numpy().copy()
+
+    mu_r = torch.full((n,), mu, dtype=torch.float64, requires_grad=True)
+    f(mu_r + sigma * eps).sum().backward()  # what rsample() returns: a function of mu
+    return EstimatorStats(-2.0 * (mu - a_star), score, mu_r.grad.numpy().copy())
+
+
+# ----------------------------------------------------------------------------------------
+# Overestimation: the critic's value against Monte Carlo returns of the same policy
+# ----------------------------------------------------------------------------------------
+
+
+class Overestimation(NamedTuple):
+    """Q(s, pi(s)) at start states and the discounted Monte Carlo return from them."""
+
+    q: np.ndarray
+    mc_return: np.ndarray
+
+    @property
+    def bias(self) -> float:
+        """mean(Q - G): positive means the critic overestimates."""
+        return float((self.q - self.mc_return).mean())
+
+
+def overestimation(
+    env_id: str,
+    policy: Callable[[np.ndarray], np.ndarray],
+    q: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    gamma: float,
+    n_states: int = 10,
+    horizon: int = 400,
+    seed: int = 20_000,
+) -> Overestimation:
+    """The critic's estimate Q(s_0, pi(s_0)) and the true discounted return of pi from s_0.
+
+    The return is measured by running the deterministic ``policy`` for ``horizon`` steps
+    with the time limit lifted (the critic values the infinite-horizon task: with
+    gamma = 0.98 and 400 steps the neglected tail weighs gamma^400 < 3e-4), summed with
+    :func:`rlcourse.blocks.returns.reward_to_go` (Fujimoto et al. 2018, figure 1).
+    """
+    env = make_env(env_id, max_episode_steps=horizon)
+    q_est, g = np.zeros(n_states), np.zeros(n_states)
+    for i in range(n_states):
+        obs, _ = env.reset(seed=seed + i)
+        with torch.no_grad():
+            s = torch.as_tensor(obs, dtype=torch.float32)[None]
+            q_est[i] = float(q(s, torch.as_tensor(policy(obs[None]))))
+        rew, done = [], []
+        while True:
+            obs, r, terminated, truncated, _ = env.step(policy(obs[None])[0])
+            rew.append(float(r))
+            done.append(terminated or truncated)
+            if terminated or truncated:
+                break
+        g[i] = reward_to_go(np.array(rew), np.array(done), gamma)[0]
+    env.close()
+    return Overestimation(q_est, g)
