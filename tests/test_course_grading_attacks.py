@@ -359,3 +359,39 @@ def test_sandbox_required_where_it_cannot_run_names_the_package(tmp_path, monkey
     with pytest.raises(RuntimeError, match="bubblewrap"):
         grade([tmp_path], _config(tmp_path, "required"), log=lambda *_: None)
     assert not (tmp_path / "out" / "results").exists(), "nothing is graded without the sandbox"
+
+
+def test_the_student_build_has_no_reference_nor_the_helpers_it_wraps(tmp_path):
+    """Lecture 03's sum-tree references wrap a private helper and ``SumTree`` methods:
+    those are gone from the build too, while the exercise's own runner and the rest of
+    the package stay importable."""
+    from rlcourse.course.exercises import registry
+    from rlcourse.course.grading import student_build
+
+    stripped = student_build.stripped_functions(registry().values())
+    for name in [("rlcourse.course.exercises.l03", "_tree_of"), ("rlcourse.blocks.replay", "SumTree.find")]:
+        assert name in stripped
+    assert ("rlcourse.blocks.replay", "SumTree.__init__") not in stripped, "the class itself stays"
+    root = student_build.build(tmp_path, registry().values())
+    probe = textwrap.dedent("""
+        import sys
+        sys.path.insert(0, sys.argv[1])
+        import numpy as np
+        import rlcourse.course.exercises.l03 as l03
+        from rlcourse.blocks.replay import SumTree
+        from rlcourse.algos.linear_prediction import semi_gradient_td_update
+        assert callable(l03._run_dueling)
+        for call in (lambda: SumTree(4).find(0.5), lambda: l03._tree_of(np.zeros(8)),
+                     lambda: semi_gradient_td_update(*[None] * 7)):
+            try:
+                call()
+            except Exception as exc:
+                print(type(exc).__name__)
+        print(open(semi_gradient_td_update.__code__.co_filename).read().count("float(w @ x_next)"))
+    """)
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-I", "-c", probe, str(root)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["NotAvailableWhileGrading"] * 3 + ["0"]

@@ -1,0 +1,158 @@
+"""What the grader trusts and writes: its secret, per-student hidden cases and the
+feedback on them, signed records, odd files among the submissions, and a full disk."""
+
+from __future__ import annotations
+
+import dataclasses
+import errno
+import json
+import os
+import stat
+
+import numpy as np
+import pytest
+from test_course_grading import LIMITS, SEED, SOLUTION, TD0
+
+from rlcourse.course.exercise import case_key, run_in_process
+from rlcourse.course.exercises import get_exercise
+from rlcourse.course.grading import GradingConfig, grade, grader
+from rlcourse.course.grading.sandbox import unavailable
+from rlcourse.course.values import describe
+
+
+def test_the_secret_is_created_private_and_reused(tmp_path):
+    path = tmp_path / "out" / "secret.key"
+    first = grader.load_secret(path)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600 and len(first) == 64
+    assert grader.load_secret(path) == first
+    assert grader.load_secret(tmp_path / "other.key") != first
+
+
+def test_hidden_cases_are_per_student_and_per_exercise():
+    ex = get_exercise(TD0)
+    hidden = [c for c in ex.grading_cases(SEED, 4, b"k" * 32, "ann") if c.hidden]
+    assert len(hidden) == 4
+    same = [c for c in ex.grading_cases(SEED, 4, b"k" * 32, "ann") if c.hidden]
+    other = [c for c in ex.grading_cases(SEED, 4, b"k" * 32, "bob") if c.hidden]
+    keyed = [c for c in ex.grading_cases(SEED, 4, b"j" * 32, "ann") if c.hidden]
+    assert all(np.array_equal(a.inputs["w"], b.inputs["w"]) for a, b in zip(hidden, same, strict=True))
+    assert not any(np.array_equal(a.inputs["w"], b.inputs["w"]) for a, b in zip(hidden, other, strict=True))
+    assert not any(np.array_equal(a.inputs["w"], b.inputs["w"]) for a, b in zip(hidden, keyed, strict=True))
+    # The old stream id kept only the first 8 bytes: these two ids drew the same stream.
+    assert case_key(b"k", SEED, "ann", "l03.sum_tree_update") != case_key(
+        b"k", SEED, "ann", "l03.sum_tree_find"
+    )
+
+
+def test_feedback_on_a_failed_hidden_case_shows_no_inputs_or_values():
+    ex = get_exercise(TD0)
+    cases = ex.grading_cases(SEED, 4, b"k" * 32, "ann")
+
+    def wrong(w, x, r, x_next, gamma, alpha, terminated):
+        return w + alpha * (r + gamma * (w @ x_next) - w @ x) * x + 1.0
+
+    report = run_in_process(ex, wrong, cases).report(markdown=True)
+    for case in (c for c in cases if c.hidden):
+        for value in case.inputs.values():
+            if isinstance(value, np.ndarray):
+                assert describe(value) not in report
+        assert describe(ex.expected(case)) not in report
+    assert report.count("the returned values are wrong") == 4
+    assert "inputs: w=" in report, "public cases keep their full detail"
+
+    def leaks(w, x, r, x_next, gamma, alpha, terminated):
+        raise ValueError(f"w was {w.tolist()}")
+
+    report = run_in_process(ex, leaks, cases).report()
+    assert report.count("your function raised ValueError") == 4 and "w was" in report
+    hidden_lines = [line for line in report.splitlines() if "hidden" in line]
+    assert all("w was" not in line for line in hidden_lines)
+
+
+def _config(tmp_path, **kwargs):
+    (tmp_path / "s.key").write_text("s" * 64)
+    return GradingConfig(
+        lecture="01",
+        out=tmp_path / "out",
+        seed=SEED,
+        limits=LIMITS,
+        sandbox="off",
+        secret_file=tmp_path / "s.key",
+        **kwargs,
+    )
+
+
+def _solution_without_capstone(path):
+    import nbformat
+
+    nb = nbformat.read(SOLUTION, as_version=4)
+    last_check = max(i for i, c in enumerate(nb.cells) if c.source.startswith("check("))
+    nb.cells = nb.cells[: last_check + 1]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    nbformat.write(nb, path)
+
+
+def test_odd_files_duplicates_and_forged_records(tmp_path):
+    subs = tmp_path / "subs"
+    _solution_without_capstone(subs / "alice.ipynb")
+    _solution_without_capstone(subs / "alice" / "01_linear_function_approximation.ipynb")  # also "alice"
+    (subs / "link.ipynb").symlink_to(subs / "alice.ipynb")
+    (subs / "zero.ipynb").symlink_to("/dev/zero")
+    os.mkfifo(subs / "fifo.ipynb")
+    with open(subs / "huge.ipynb", "wb") as f:
+        f.truncate(60 * 2**20)
+    logs = []
+    run = grade([subs], _config(tmp_path), log=logs.append)
+    totals = {s: r["total"] for s, r in run.records.items()}
+    assert totals == {"alice": 9, "alice-2": 9, "link": 0, "zero": 0, "fifo": 0, "huge": 0}
+    notes = {s: " ".join(r["notes"]) for s, r in run.records.items()}
+    assert "several submissions map to student id 'alice'" in notes["alice"]
+    assert "graded as 'alice-2'" in notes["alice-2"]
+    assert any("several submissions map to student id 'alice'" in line for line in logs)
+    assert "symbolic link" in notes["link"] and "symbolic link" in notes["zero"]
+    assert "is not a regular file" in notes["fifo"]
+    assert "the notebook is 60 MB" in notes["huge"]
+
+    # A record edited by hand (or by a submission without the sandbox) does not verify.
+    path = tmp_path / "out" / "results" / "link.json"
+    forged = json.loads(path.read_text()) | {"total": 9}
+    path.write_text(json.dumps(forged))
+    logs.clear()
+    again = grade([subs], _config(tmp_path), log=logs.append)
+    assert (again.graded, again.reused, again.regraded_forged) == (1, 5, 1)
+    assert again.records["link"]["total"] == 0
+    assert any("link: its stored result's signature does not verify" in line for line in logs)
+
+
+def test_a_full_disk_stops_the_run_cleanly_keeping_finished_results(tmp_path, monkeypatch):
+    for name in ("a", "b", "c"):
+        (tmp_path / "subs").mkdir(exist_ok=True)
+        (tmp_path / "subs" / f"{name}.ipynb").write_text("not json")  # graded without a worker
+    write = grader._write_atomically
+
+    def fills_up(path, text):
+        if path.name.startswith("b") or path.parent.name == "b":
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        write(path, text)
+
+    monkeypatch.setattr(grader, "_write_atomically", fills_up)
+    logs = []
+    run = grade([tmp_path / "subs"], _config(tmp_path, jobs=1), log=logs.append)
+    assert run.stopped.startswith("grading stopped: writing to") and "No space left on device" in run.stopped
+    assert sorted(run.records) == ["a"]
+    assert sorted(p.stem for p in (tmp_path / "out" / "results").glob("*.json")) == ["a"]
+    assert (tmp_path / "out" / "grades.csv").read_text().count("\n") == 2  # the header and a
+    monkeypatch.setattr(grader, "_write_atomically", write)
+    resumed = grade([tmp_path / "subs"], _config(tmp_path, jobs=1), log=logs.append)
+    assert (resumed.graded, resumed.reused, resumed.stopped) == (2, 1, "")
+
+
+@pytest.mark.parametrize("mode", ["auto", "off"])
+def test_the_run_says_which_isolation_it_used(tmp_path, mode):
+    (tmp_path / "subs").mkdir()
+    (tmp_path / "subs" / "a.ipynb").write_text("not json")  # graded without a worker
+    logs = []
+    run = grade([tmp_path / "subs"], dataclasses.replace(_config(tmp_path), sandbox=mode), log=logs.append)
+    assert logs[0] == run.sandbox
+    sandboxed = mode == "auto" and not unavailable()
+    assert run.sandbox.startswith("sandbox on (bubblewrap)" if sandboxed else "no sandbox")
