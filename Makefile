@@ -16,7 +16,7 @@ ROOT_FLAG := $(if $(filter 0,$(shell id -u)),--allow-root,)
 export MUJOCO_GL ?= egl
 export PYDEVD_DISABLE_FILE_VALIDATION := 1
 
-.PHONY: setup lab test lint unit notebooks exercises environment bench clean
+.PHONY: setup sandbox-tools lab test lint unit notebooks exercises environment bench clean
 
 $(PY):
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "rlcourse needs Python >= 3.11, found " + sys.version.split()[0]'
@@ -30,7 +30,20 @@ $(STAMP): requirements.txt pyproject.toml | $(PY)
 	@touch $(STAMP)
 	@echo "rlcourse environment ready in $(VENV)"
 
-setup: $(STAMP)
+# The grader's sandbox, bubblewrap: installed where we are root on Debian or Ubuntu (CI),
+# so that the grading tests run it for real; elsewhere a note, and `rlcourse grade` says
+# it runs without it (the README's threat model says what that means).
+sandbox-tools:
+	@if command -v bwrap >/dev/null 2>&1; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		export DEBIAN_FRONTEND=noninteractive; \
+		{ apt-get install -y -qq bubblewrap >/dev/null 2>&1 || \
+		  { apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq bubblewrap >/dev/null 2>&1; }; } \
+		&& echo "installed bubblewrap (the grader's sandbox)" \
+		|| echo "note: could not install bubblewrap; the grader's sandbox tests will be skipped"; \
+	else echo "note: bubblewrap (the grader's sandbox) is not installed; as root: apt-get install bubblewrap"; fi
+
+setup: $(STAMP) sandbox-tools
 
 lab: setup
 	$(VENV)/bin/jupyter lab --notebook-dir=. --ServerApp.default_url=/lab/tree/notebooks \
