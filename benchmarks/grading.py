@@ -1,10 +1,12 @@
-"""Grading benchmark: 50 submissions of one lecture with --jobs 1 and --jobs 2.
+"""Grading benchmark: 50 submissions of one lecture with --jobs 1 and --jobs 2, without
+the sandbox and in it, back to back.
 
-    python benchmarks/grading.py [--n 50] [--lecture 01]
+    python benchmarks/grading.py [--n 50] [--lecture 01] [--modes off,auto]
 
-Reports the wall time of each run, the speed-up, and the per-submission overhead: the
-time to grade one submission minus the time its notebook's cells take to execute on
-their own (measured here, in this process, on the same notebook).
+Reports, per mode, the wall time of each run, the speed-up, and the per-submission
+overhead: the time to grade one submission minus the time its notebook's cells take to
+execute on their own (measured here, in this process, on the same notebook); and what
+the sandbox costs per submission over no sandbox.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--n", type=int, default=50)
     parser.add_argument("--lecture", default="01")
+    parser.add_argument("--modes", default="off,auto", help="the --sandbox modes to time, in order")
     args = parser.parse_args()
     source = next((ROOT / "solutions").glob(f"{args.lecture}_*.ipynb"))
     nb = nbformat.read(source, as_version=4)
@@ -51,30 +54,46 @@ def main() -> None:
             nb.cells[0].source = f"Submission {i}"  # distinct files, same code
             nbformat.write(nb, subs / f"student{i:03d}.ipynb")
         own = notebook_seconds(subs / "student000.ipynb")
-        rows = {}
-        for jobs in (1, 2):
-            config = GradingConfig(lecture=args.lecture, out=Path(tmp) / f"out{jobs}", jobs=jobs)
-            start = time.perf_counter()
-            run = grade([subs], config, log=lambda *_: None)
-            wall = time.perf_counter() - start
-            per = [r["seconds"] for r in run.records.values()]
-            rows[jobs] = {"wall_s": wall, "median_submission_s": statistics.median(per)}
-        overhead = rows[1]["median_submission_s"] - own
-        report = {
+        report: dict = {
             "submissions": args.n,
             "lecture": args.lecture,
             "notebook_own_execution_s": round(own, 3),
-            "jobs1_wall_s": round(rows[1]["wall_s"], 2),
-            "jobs2_wall_s": round(rows[2]["wall_s"], 2),
-            "speedup": round(rows[1]["wall_s"] / rows[2]["wall_s"], 2),
-            "overhead_per_submission_s": round(overhead, 3),
         }
+        table = []
+        for mode in args.modes.split(","):
+            rows = {}
+            for jobs in (1, 2):
+                out = Path(tmp) / f"out-{mode}-{jobs}"
+                config = GradingConfig(lecture=args.lecture, out=out, jobs=jobs, sandbox=mode)
+                start = time.perf_counter()
+                run = grade([subs], config, log=lambda *_: None)
+                wall = time.perf_counter() - start
+                per = [r["seconds"] for r in run.records.values()]
+                rows[jobs] = {
+                    "wall_s": wall,
+                    "median_submission_s": statistics.median(per),
+                    "how": run.sandbox,
+                }
+            overhead = rows[1]["median_submission_s"] - own
+            report[mode] = {
+                "isolation": rows[1]["how"],
+                "jobs1_wall_s": round(rows[1]["wall_s"], 2),
+                "jobs2_wall_s": round(rows[2]["wall_s"], 2),
+                "speedup": round(rows[1]["wall_s"] / rows[2]["wall_s"], 2),
+                "overhead_per_submission_s": round(overhead, 3),
+            }
+            r = report[mode]
+            table.append(
+                f"| {mode} | {args.n} | {r['jobs1_wall_s']} s | {r['jobs2_wall_s']} s | "
+                f"{r['speedup']}x | {r['overhead_per_submission_s']} s |"
+            )
+        if "off" in report and "auto" in report:
+            cost = report["auto"]["overhead_per_submission_s"] - report["off"]["overhead_per_submission_s"]
+            report["sandbox_cost_per_submission_s"] = round(cost, 3)
         print(json.dumps(report, indent=2))
         print(
-            f"\n| submissions | --jobs 1 | --jobs 2 | speed-up | overhead per submission |\n"
-            f"|---|---|---|---|---|\n"
-            f"| {args.n} | {report['jobs1_wall_s']} s | {report['jobs2_wall_s']} s | "
-            f"{report['speedup']}x | {report['overhead_per_submission_s']} s |"
+            "\n| --sandbox | submissions | --jobs 1 | --jobs 2 | speed-up | overhead per submission |\n"
+            "|---|---|---|---|---|---|\n" + "\n".join(table)
         )
 
 

@@ -156,3 +156,29 @@ def test_the_run_says_which_isolation_it_used(tmp_path, mode):
     assert logs[0] == run.sandbox
     sandboxed = mode == "auto" and not unavailable()
     assert run.sandbox.startswith("sandbox on (bubblewrap)" if sandboxed else "no sandbox")
+
+
+def test_without_the_sandbox_a_submission_that_kills_its_grader_is_given_up_after_two_runs(tmp_path):
+    """It stops the first two runs (as it can, with the grader's rights); the third grades
+    everyone else and gives it 0 with the reason, instead of being killed again."""
+    import subprocess
+    import sys
+
+    import nbformat
+
+    _solution_without_capstone(tmp_path / "subs" / "b_honest.ipynb")
+    nb = nbformat.read(tmp_path / "subs" / "b_honest.ipynb", as_version=4)
+    nb.cells.insert(2, nbformat.v4.new_code_cell("import os, signal\nos.kill(os.getppid(), signal.SIGKILL)"))
+    nbformat.write(nb, tmp_path / "subs" / "a_kills.ipynb")
+    (tmp_path / "s.key").write_text("s" * 64)
+    cmd = [sys.executable, "-m", "rlcourse.course.cli", "grade", str(tmp_path / "subs"), "--lecture", "01"]
+    cmd += ["--out", str(tmp_path / "out"), "--sandbox", "off", "--secret-file", str(tmp_path / "s.key")]
+    codes = [subprocess.run(cmd, capture_output=True, text=True).returncode for _ in range(3)]
+    assert codes == [-9, -9, 0]
+    grades = {
+        r["student"]: r["total"]
+        for r in (json.loads(p.read_text()) for p in (tmp_path / "out" / "results").glob("*.json"))
+    }
+    assert grades == {"a_kills": 0, "b_honest": 9}
+    feedback = (tmp_path / "out" / "feedback" / "a_kills.md").read_text()
+    assert "not graded: the grader was stopped 2 times while grading this notebook" in feedback

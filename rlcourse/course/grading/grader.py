@@ -12,6 +12,7 @@ graded again.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import functools
 import hashlib
 import hmac
@@ -42,6 +43,7 @@ from rlcourse.course.values import decode, encode
 
 LECTURE_NOTEBOOK = re.compile(r"^\d\d_")
 MAX_FATAL_CALLS = 2
+MAX_ATTEMPTS = 2  # runs of the grader that ended while grading one submission, before it is given up
 MAX_NOTEBOOK_BYTES = 50 * 1024 * 1024
 NOT_AVAILABLE = "NotAvailableWhileGrading"
 
@@ -512,9 +514,24 @@ def grade(submissions: Iterable[Path | str], config: GradingConfig, log: Any = p
     def work(sub: Submission) -> None:
         if run.stopped:
             return
+        # Without the sandbox a submission can kill the grader; counting the runs that
+        # ended while it was graded keeps it from stopping every resumed run too.
+        attempts = out / "results" / f".{sub.student}.attempts"
+        try:
+            tries = int(attempts.read_text() or 0) if attempts.exists() else 0
+            attempts.write_text(str(tries + 1))
+        except (OSError, ValueError):
+            tries = 0
         slot = slots.get()
         try:
-            record = grade_submission(sub, config, exercises, context, slot)
+            if tries >= MAX_ATTEMPTS:
+                note = (
+                    f"not graded: the grader was stopped {tries} times while grading this notebook "
+                    "(it may kill its grader); grade it again with --sandbox required"
+                )
+                record = grade_submission(dataclasses.replace(sub, problem=note), config, exercises, context)
+            else:
+                record = grade_submission(sub, config, exercises, context, slot)
         except Exception:  # a bug of ours: the other submissions still get graded
             note = f"internal grader error:\n{traceback.format_exc()}"
             record = _record(sub, config, context, [], [note], 0.0)
@@ -530,6 +547,7 @@ def grade(submissions: Iterable[Path | str], config: GradingConfig, log: Any = p
                 run.graded += 1
                 run.internal_errors += bool(record.get("internal_error"))
                 write_grades_csv(out, list(run.records.values()), exercises)
+            attempts.unlink(missing_ok=True)
         except OSError as exc:  # a full disk, say: stop, keeping what is written
             with lock:
                 run.records.pop(sub.student, None)
