@@ -67,6 +67,10 @@ class TRPOConfig:
     """Conjugate-gradient iterations per step (the paper: 10)."""
     cg_damping: float = 0.1
     """The multiple of the identity added to F (typical 0.01-0.1)."""
+    fvp_every: int = 5
+    """Fisher-vector products use every k-th sample of the batch: F is an average, and a
+    subsample estimates it well at a fraction of the cost (the TRPO paper uses 10%). The
+    line search still measures the KL on the whole batch."""
     backtrack_coef: float = 0.8
     """The line search's shrink factor per rejection (typical 0.5-0.8)."""
     max_backtracks: int = 10
@@ -83,7 +87,17 @@ class TRPOConfig:
     """Hidden widths of the separate policy and value networks."""
 
     def __post_init__(self) -> None:
-        if min(self.total_steps, self.n_envs, self.n_steps, self.cg_iters, self.max_backtracks) < 1:
+        if (
+            min(
+                self.total_steps,
+                self.n_envs,
+                self.n_steps,
+                self.cg_iters,
+                self.max_backtracks,
+                self.fvp_every,
+            )
+            < 1
+        ):
             raise ValueError(f"sizes must be >= 1: {self}")
         if not (self.max_kl > 0 and 0.0 < self.backtrack_coef < 1.0):
             raise ValueError(f"need max_kl > 0 and 0 < backtrack_coef < 1: {self}")
@@ -149,10 +163,19 @@ def trpo_step(
     def kl() -> torch.Tensor:
         return mean_kl(pi_old, model.dist(obs))
 
+    sub = slice(None, None, cfg.fvp_every)
+    with torch.no_grad():
+        pi_old_sub = model.dist(obs[sub])
+
+    def kl_sub() -> torch.Tensor:
+        return mean_kl(pi_old_sub, model.dist(obs[sub]))
+
     g = flat_grad(surr(), params)
-    cg = conjugate_gradient(lambda v: fisher_vector_product(kl, params, v, cfg.cg_damping), g, cfg.cg_iters)
+    cg = conjugate_gradient(
+        lambda v: fisher_vector_product(kl_sub, params, v, cfg.cg_damping), g, cfg.cg_iters
+    )
     x = cg.x
-    xFx = float(x @ fisher_vector_product(kl, params, x, cfg.cg_damping))
+    xFx = float(x @ fisher_vector_product(kl_sub, params, x, cfg.cg_damping))
     full_step = math.sqrt(2.0 * cfg.max_kl / max(xFx, 1e-12)) * x  # the quadratic model's KL is delta
 
     def at(theta: torch.Tensor, f: Callable[[], torch.Tensor]) -> float:
