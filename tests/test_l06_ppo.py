@@ -175,3 +175,17 @@ def test_ppo_learns_cartpole():
     res = train_ppo("CartPole-v1", PPOConfig(total_steps=30_000), seed=0, callback=cb, callback_every=4096)
     assert max(returns) >= 200, returns
     assert all(s.kl < 0.1 for s in res.stats)  # the clip keeps each iteration's step small
+
+
+def test_make_env_native_vector_next_step_and_clipped_box_actions():
+    from gymnasium.vector import AutoresetMode
+    from gymnasium.wrappers.vector import ClipAction
+
+    from rlcourse.algos.ppo import make_env
+
+    cart = make_env("CartPole-v1", 2, seed=0)
+    assert cart.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP  # CartPole's own vector env
+    pend = make_env("Pendulum-v1", 2, seed=0)
+    assert isinstance(pend, ClipAction) and pend.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    cart.close()
+    pend.close()

@@ -33,6 +33,7 @@ from typing import NamedTuple
 import gymnasium as gym
 import numpy as np
 import torch
+from gymnasium.vector import AutoresetMode
 from gymnasium.wrappers.vector import ClipAction
 from torch.distributions import Categorical, Distribution, Independent, Normal
 
@@ -457,12 +458,18 @@ def one_torch_thread() -> Iterator[None]:
 
 
 def make_env(env_id: str, n_envs: int, seed: int) -> gym.vector.VectorEnv:
-    """The rollout block's vector env; Box actions are clipped to the box on the way in.
+    """The rollout block's vector env, in the fastest autoreset mode; Box actions clipped to the box.
 
+    An env with a native vector version (CartPole's steps all N copies in one NumPy call,
+    about twice as fast as N Python envs) is used in its mode, ``NEXT_STEP``: the
+    collector masks the reset steps out. Others run as a ``SAME_STEP`` ``SyncVectorEnv``.
     The rollout keeps the unclipped Gaussian sample, whose log-probability the loss needs
     (Huang et al. 2022, continuous-action detail 4).
     """
-    env = make_vector_env(env_id, n_envs, seed)
+    native = gym.spec(env_id).vector_entry_point is not None
+    env = make_vector_env(
+        env_id, n_envs, seed, AutoresetMode.NEXT_STEP if native else AutoresetMode.SAME_STEP
+    )
     return ClipAction(env) if isinstance(env.single_action_space, gym.spaces.Box) else env
 
 
