@@ -8,7 +8,13 @@ import torch
 
 from rlcourse.algos.a2c import A2CConfig, a2c_loss, train_a2c
 from rlcourse.algos.a3c import A3CConfig, train_a3c
-from rlcourse.algos.actor_critic import ActorCriticConfig, one_step_ac_losses, qac_losses, train_actor_critic
+from rlcourse.algos.actor_critic import (
+    ActorCriticConfig,
+    one_step_ac_losses,
+    qac_losses,
+    td_error,
+    train_actor_critic,
+)
 from rlcourse.blocks.returns import bootstrapped_returns, gae, vtrace
 
 
@@ -63,6 +69,16 @@ def test_one_step_ac_losses_are_the_books_updates():
     # At a termination nothing is bootstrapped.
     term = one_step_ac_losses(logp, v, torch.tensor(4.0), torch.tensor(1.0), torch.tensor(True), 0.5)
     assert term.delta.item() == pytest.approx(-1.0)
+
+
+def test_td_error_keeps_float64():
+    """A bool flag times a Python float is float32 in torch: gamma must not be rounded to it."""
+    f64 = dict(dtype=torch.float64)
+    delta = td_error(
+        torch.tensor(1.0, **f64), torch.tensor(2.0, **f64), torch.tensor(4.0, **f64), torch.tensor(False), 0.3
+    )
+    assert delta.dtype == torch.float64
+    assert delta.item() == 1.0 + 0.3 * 1.0 * 4.0 - 2.0  # exact in float64; float32's 0.3 differs
 
 
 def test_qac_losses():
