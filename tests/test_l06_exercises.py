@@ -1,0 +1,139 @@
+"""Lecture 06 exercises: the references pass, and plausible wrong answers fail."""
+
+from __future__ import annotations
+
+import torch
+
+from rlcourse.algos.trust_region import LineSearchResult, flat_grad
+from rlcourse.course.exercise import run_in_process
+from rlcourse.course.exercises import get_exercise
+
+
+def _result(exercise_id: str, fn, public_only: bool = False):
+    exercise = get_exercise(exercise_id)
+    cases = list(exercise.cases) if public_only else exercise.grading_cases(seed=7)
+    return run_in_process(exercise, fn, cases)
+
+
+def _passes(exercise_id: str, fn) -> bool:
+    result = _result(exercise_id, fn)
+    return result.n_passed == len(result.results)
+
+
+def _fails_publicly(exercise_id: str, fn) -> bool:
+    """A wrong answer must already fail a public case, so the student sees it in the notebook."""
+    result = _result(exercise_id, fn, public_only=True)
+    return result.n_passed < len(result.results)
+
+
+def test_references_pass_every_case():
+    for name in (
+        "ppo_clip_loss",
+        "conjugate_gradient",
+        "fisher_vector_product",
+        "adaptive_kl_coef",
+        "backtracking_line_search",
+    ):
+        exercise = get_exercise(f"l06.{name}")
+        assert _passes(exercise.id, exercise.reference), name
+
+
+def _clip(combine=torch.min, clip_adv: bool = False, detach: bool = True):
+    def ppo_clip_loss(logp, logp_old, adv, clip_eps):
+        if detach:
+            logp_old, adv = logp_old.detach(), adv.detach()
+        ratio = torch.exp(logp - logp_old)
+        if clip_adv:
+            return -torch.min(ratio * adv, ratio * adv.clamp(-1 - clip_eps, 1 + clip_eps)).mean()
+        return -combine(ratio * adv, ratio.clamp(1 - clip_eps, 1 + clip_eps) * adv).mean()
+
+    return ppo_clip_loss
+
+
+def test_clip_loss_wrong_answers_fail():
+    assert _passes("l06.ppo_clip_loss", _clip())
+    for wrong in (_clip(combine=torch.max), _clip(clip_adv=True), _clip(detach=False)):
+        assert _fails_publicly("l06.ppo_clip_loss", wrong)
+
+
+def _cg(residual_sign: float = -1.0, beta_ratio: bool = True, dense: bool = False):
+    def conjugate_gradient(Avp, b, n_iters):
+        if dense:  # forms A column by column: more products than iterations
+            A = torch.stack([Avp(e) for e in torch.eye(len(b), dtype=b.dtype)], 1)
+            return torch.linalg.solve(A, b)
+        x, r = torch.zeros_like(b), b.clone()
+        p, rr = r.clone(), r @ r
+        for _ in range(n_iters):
+            if rr == 0:
+                break
+            Ap = Avp(p)
+            alpha = rr / (p @ Ap)
+            x = x + alpha * p
+            r = r + residual_sign * alpha * Ap
+            rr_new = r @ r
+            p = r + (rr_new / rr if beta_ratio else 1.0) * p
+            rr = rr_new
+        return x
+
+    return conjugate_gradient
+
+
+def test_conjugate_gradient_wrong_answers_fail():
+    assert _passes("l06.conjugate_gradient", _cg())
+    for wrong in (_cg(residual_sign=1.0), _cg(beta_ratio=False), _cg(dense=True)):
+        assert _fails_publicly("l06.conjugate_gradient", wrong)
+
+
+def _fvp(with_damping: bool = True):
+    def fisher_vector_product(kl_fn, params, v, damping):
+        g = flat_grad(kl_fn(), params, create_graph=True)
+        Fv = flat_grad(g @ v, params)
+        return Fv + damping * v if with_damping else Fv
+
+    return fisher_vector_product
+
+
+def test_fisher_vector_product_wrong_answers_fail():
+    assert _passes("l06.fisher_vector_product", _fvp())
+    assert _fails_publicly("l06.fisher_vector_product", _fvp(with_damping=False))
+
+    def first_order_only(kl_fn, params, v, damping):  # the gradient of the KL is 0 at theta_old
+        return flat_grad(kl_fn(), params) + damping * v
+
+    assert _fails_publicly("l06.fisher_vector_product", first_order_only)
+
+
+def test_adaptive_kl_wrong_answers_fail():
+    def swapped(beta, kl, kl_target):  # doubles when it should halve
+        if kl < kl_target / 1.5:
+            return beta * 2
+        if kl > kl_target * 1.5:
+            return beta / 2
+        return beta
+
+    def against_target(beta, kl, kl_target):  # no band around the target
+        return beta * 2 if kl > kl_target else beta / 2
+
+    assert _fails_publicly("l06.adaptive_kl_coef", swapped)
+    assert _fails_publicly("l06.adaptive_kl_coef", against_target)
+
+
+def _line_search(check_kl: bool = True, check_improvement: bool = True):
+    def backtracking_line_search(surrogate_fn, kl_fn, x0, full_step, max_kl, backtrack_coef, max_backtracks):
+        f0, frac = surrogate_fn(x0), 1.0
+        for k in range(max_backtracks):
+            x = x0 + frac * full_step
+            ok_kl = kl_fn(x) <= max_kl or not check_kl
+            ok_f = surrogate_fn(x) > f0 or not check_improvement
+            if ok_kl and ok_f:
+                return LineSearchResult(True, x, frac, k, kl_fn(x), surrogate_fn(x) - f0)
+            frac *= backtrack_coef
+        return LineSearchResult(False, x0, 0.0, max_backtracks, 0.0, 0.0)
+
+    return backtracking_line_search
+
+
+def test_line_search_wrong_answers_fail():
+    assert _passes("l06.backtracking_line_search", _line_search())
+    assert _fails_publicly("l06.backtracking_line_search", _line_search(check_kl=False))
+    assert _fails_publicly("l06.backtracking_line_search", _line_search(check_improvement=False))
