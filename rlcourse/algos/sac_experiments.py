@@ -18,9 +18,11 @@ from rlcourse.blocks.returns import reward_to_go
 from rlcourse.envs.make import make_env
 
 __all__ = [
+    "ActorBias",
     "DPGCheck",
     "EstimatorStats",
     "Overestimation",
+    "actor_critic_bias",
     "dpg_on_linear_quadratic",
     "gradient_estimators",
     "overestimation",
@@ -179,3 +181,36 @@ def overestimation(
         g[i] = reward_to_go(np.array(rew), np.array(done), gamma)[0]
     env.close()
     return Overestimation(q_est, g)
+
+
+class ActorBias(NamedTuple):
+    """Per trial: Q_1(a*) - Q(a*) (one critic) and min(Q_1, Q_2)(a*) - Q(a*) (clipped double Q)."""
+
+    single: np.ndarray
+    clipped: np.ndarray
+
+
+def actor_critic_bias(
+    n_trials: int = 2000, sigma: float = 0.3, n_actions: int = 101, seed: int = 0
+) -> ActorBias:
+    """The mechanism of overestimation in actor-critic methods (Fujimoto et al. 2018, section 4.1).
+
+    One state, true values Q(a) = -a^2 on a grid of actions in [-1, 1]. Two critics
+    Q_i(a) = Q(a) + e_i(a) carry independent, smooth, zero-mean errors (random cosines with
+    standard deviation ``sigma``). The actor climbs critic 1 to a* = argmax_a Q_1(a). Then
+    Q_1(a*) - Q(a*) = e_1(a*) is biased upwards (a* was chosen where e_1 is high), while
+    e_2(a*) has mean 0, so the clipped estimate min(Q_1, Q_2)(a*) is at most unbiased.
+    """
+    rng = np.random.default_rng(seed)
+    a = np.linspace(-1.0, 1.0, n_actions)
+    q_true = -(a**2)
+
+    def errors() -> np.ndarray:  # a smooth random function: 5 random cosines, var sigma^2
+        freq = rng.uniform(1.0, 6.0, size=(n_trials, 5, 1))
+        phase = rng.uniform(0.0, 2 * np.pi, size=(n_trials, 5, 1))
+        return sigma * np.sqrt(2.0 / 5.0) * np.cos(freq * a + phase).sum(axis=1)
+
+    e1, e2 = errors(), errors()
+    best = (q_true + e1).argmax(axis=1)  # the actor's action: the maximum of the noisy critic
+    rows = np.arange(n_trials)
+    return ActorBias(e1[rows, best], np.minimum(e1[rows, best], e2[rows, best]))
