@@ -8,7 +8,7 @@ import torch
 
 from rlcourse.algos.ddpg import DDPGConfig, ddpg_target, deterministic_policy_loss
 from rlcourse.algos.sac import SACConfig, SACLearner, sac_actor_loss, sac_target, temperature_loss
-from rlcourse.algos.sac_experiments import dpg_on_linear_quadratic, gradient_estimators
+from rlcourse.algos.sac_experiments import actor_critic_bias, dpg_on_linear_quadratic, gradient_estimators
 from rlcourse.algos.td3 import TD3Config, td3_target
 from rlcourse.blocks.policies import TanhGaussian
 
@@ -150,3 +150,11 @@ def test_configs_validate_and_sac_target_entropy_defaults_to_minus_dim():
     learner = SACLearner(3, 2, np.array([-1.0, -1.0]), np.array([1.0, 1.0]), SACConfig.pendulum())
     assert learner.target_entropy == -2.0
     assert learner.alpha == pytest.approx(1.0)
+
+
+def test_one_critic_maximised_by_its_actor_overestimates_and_the_clipped_pair_does_not():
+    bias = actor_critic_bias(n_trials=1000, seed=5)
+    se = [b.std(ddof=1) / np.sqrt(len(b)) for b in bias]
+    assert bias.single.mean() > 3 * se[0]
+    assert bias.clipped.mean() < 3 * se[1]
+    assert np.all(bias.clipped <= bias.single)  # the minimum of the two never exceeds Q_1
