@@ -13,6 +13,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 Callback = Callable[[int, Callable[[Any], Any]], bool]
 Train = Callable[[str, int, int, Callback, int], None]
 
@@ -91,6 +93,83 @@ def sb3_dqn(env_id: str, steps: int, seed: int, callback: Callback, every: int) 
     model.learn(total_timesteps=steps, callback=Every())
 
 
+# rl-baselines3-zoo, hyperparams/sac.yml, Pendulum-v1 (everything else SB3's SAC defaults:
+# 256 x 256 networks, batch 256, tau 0.005, gamma 0.99, automatic temperature)
+SB3_SAC_PENDULUM: dict[str, Any] = dict(learning_rate=1e-3)
+
+# rl-baselines3-zoo, hyperparams/td3.yml, Pendulum-v1 (noise_type normal, noise_std 0.1)
+SB3_TD3_PENDULUM: dict[str, Any] = dict(
+    gamma=0.98,
+    buffer_size=200_000,
+    learning_starts=10_000,
+    gradient_steps=-1,
+    train_freq=(1, "episode"),
+    learning_rate=1e-3,
+    policy_kwargs=dict(net_arch=[400, 300]),
+)
+
+
+def ours_sac(env_id: str, steps: int, seed: int, callback: Callback, every: int) -> None:
+    from rlcourse.algos.sac import SACConfig, train_sac
+
+    config = SACConfig.pendulum(total_steps=steps)
+    train_sac(
+        env_id,
+        config,
+        seed,
+        callback=lambda t, learner: callback(t, learner.greedy_actions),
+        callback_every=every,
+    )
+
+
+def ours_td3(env_id: str, steps: int, seed: int, callback: Callback, every: int) -> None:
+    from rlcourse.algos.td3 import TD3Config, train_td3
+
+    config = TD3Config.pendulum(total_steps=steps)
+    train_td3(
+        env_id,
+        config,
+        seed,
+        callback=lambda t, learner: callback(t, learner.greedy_actions),
+        callback_every=every,
+    )
+
+
+def _sb3_continuous(algo: str, settings: dict[str, Any]) -> Train:
+    """SB3's SAC or TD3 (with the zoo's Gaussian action noise for TD3) in the pairs' signature."""
+
+    def train(env_id: str, steps: int, seed: int, callback: Callback, every: int) -> None:
+        import gymnasium as gym
+        import stable_baselines3
+        from stable_baselines3.common.callbacks import BaseCallback
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        kwargs = dict(settings)
+        if algo == "TD3":
+            act_dim = gym.make(env_id).action_space.shape[0]
+            kwargs["action_noise"] = NormalActionNoise(np.zeros(act_dim), 0.1 * np.ones(act_dim))
+        model = getattr(stable_baselines3, algo)(
+            "MlpPolicy", env_id, seed=seed, device="cpu", verbose=0, **kwargs
+        )
+
+        def act(obs: np.ndarray) -> np.ndarray:
+            return model.predict(obs, deterministic=True)[0]
+
+        class Every(BaseCallback):
+            def _on_step(self) -> bool:
+                if self.num_timesteps % every == 0:
+                    return not callback(self.num_timesteps, act)
+                return True
+
+        model.learn(total_timesteps=steps, callback=Every())
+
+    return train
+
+
+sb3_sac = _sb3_continuous("SAC", SB3_SAC_PENDULUM)
+sb3_td3 = _sb3_continuous("TD3", SB3_TD3_PENDULUM)
+
+
 PAIRS: dict[str, Pair] = {
     "dqn": Pair(
         name="dqn",
@@ -102,5 +181,27 @@ PAIRS: dict[str, Pair] = {
         ours=ours_dqn,
         peer=sb3_dqn,
         peer_settings=SB3_DQN_CARTPOLE,
+    ),
+    "sac": Pair(
+        name="sac",
+        env_id="Pendulum-v1",
+        steps=20_000,
+        solve_return=-200.0,
+        eval_episodes=20,
+        eval_every=1000,
+        ours=ours_sac,
+        peer=sb3_sac,
+        peer_settings=SB3_SAC_PENDULUM,
+    ),
+    "td3": Pair(
+        name="td3",
+        env_id="Pendulum-v1",
+        steps=20_000,
+        solve_return=-200.0,
+        eval_episodes=20,
+        eval_every=1000,
+        ours=ours_td3,
+        peer=sb3_td3,
+        peer_settings=SB3_TD3_PENDULUM,
     ),
 }
