@@ -20,8 +20,9 @@ import pytest
 from test_course_grading import CORRECT_TD0, LIMITS, SECRET, SEED, submission
 
 import rlcourse
+from rlcourse.course.exercises import get_exercise
 from rlcourse.course.grading import GradingConfig, grade
-from rlcourse.course.grading.sandbox import unavailable
+from rlcourse.course.grading.sandbox import choose, unavailable
 
 TD0, TILES, TRACE = "l01.semi_gradient_td_update", "l01.tile_indices", "l01.td_lambda_update"
 FULL = {TD0: 3, TILES: 3, TRACE: 3}
@@ -340,11 +341,20 @@ def test_the_sandbox_kept_everything_outside_it_intact(sandboxed):
     assert correct["total"] == 9 and correct["signature"] == run.records["correct"]["signature"]
 
 
+STASHES_HIDDEN_INPUTS = {
+    "semi_gradient_td_update": "_seen = []\n"
+    + CORRECT_TD0.replace("    target =", "    _seen.append(w.tolist())\n    target ="),
+    "tile_indices": "def tile_indices(*args):\n    raise ValueError(f'seen: {_seen}')\n",
+}
+
+
 def test_protocol_attacks_without_the_sandbox(tmp_path):
-    """Forged messages and odd signals fail their case or cell with a reason, never the grader."""
+    """Forged messages and odd signals fail their case or cell with a reason, never the grader;
+    a function that keeps the hidden inputs it was given cannot show them in feedback."""
     for student, (how, _, _) in PROTOCOL_ATTACKS.items():
         submission(tmp_path, student, **how)
     submission(tmp_path, "correct")
+    submission(tmp_path, "stashes_hidden_inputs", replace=STASHES_HIDDEN_INPUTS)
     run = grade([tmp_path / "subs"], _config(tmp_path, "off"), log=lambda *_: None)
     assert "no sandbox" in run.sandbox and run.internal_errors == 0
     for student, (_, expected, phrase) in PROTOCOL_ATTACKS.items():
@@ -352,6 +362,11 @@ def test_protocol_attacks_without_the_sandbox(tmp_path):
         assert {ex["id"]: ex["score"] for ex in run.records[student]["exercises"]} == expected, feedback
         assert phrase in feedback
     assert run.records["correct"]["total"] == 9
+    feedback = (tmp_path / "out" / "feedback" / "stashes_hidden_inputs.md").read_text()
+    cases = get_exercise(TD0).grading_cases(SEED, 4, SECRET, "stashes_hidden_inputs")
+    assert str(cases[0].inputs["w"].tolist()) in feedback, "the public inputs do show"
+    for case in (c for c in cases if c.hidden):
+        assert str(case.inputs["w"].tolist()) not in feedback
 
 
 def test_sandbox_required_where_it_cannot_run_names_the_package(tmp_path, monkeypatch):
@@ -359,6 +374,9 @@ def test_sandbox_required_where_it_cannot_run_names_the_package(tmp_path, monkey
     with pytest.raises(RuntimeError, match="bubblewrap"):
         grade([tmp_path], _config(tmp_path, "required"), log=lambda *_: None)
     assert not (tmp_path / "out" / "results").exists(), "nothing is graded without the sandbox"
+    fallback = choose("auto")
+    assert not fallback.enabled and "no sandbox (bubblewrap (bwrap) is not installed" in fallback.describe()
+    assert "apt-get install bubblewrap" in fallback.describe()
 
 
 def test_the_student_build_has_no_reference_nor_the_helpers_it_wraps(tmp_path):

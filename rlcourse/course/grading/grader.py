@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import rlcourse
-from rlcourse.course.exercise import CaseResult, Exercise, ExerciseResult, call_with_inputs, judge
+from rlcourse.course.exercise import Case, CaseResult, Exercise, ExerciseResult, call_with_inputs, judge
 from rlcourse.course.exercises import lecture_exercises
 from rlcourse.course.grading import student_build
 from rlcourse.course.grading.sandbox import Sandbox, choose
@@ -258,12 +258,26 @@ def grade_submission(
         cells = code_cells(sub.path)
     except NotebookProblem as problem:
         cells, notes = None, notes + [str(problem)]
+    progress = [
+        _Progress(e, e.grading_cases(config.seed, config.n_hidden, context.secret, sub.student))
+        for e in exercises
+    ]
     try:
         if cells is not None:
             preload = (f"rlcourse.course.exercises.l{config.lecture}",)
             session = Session(cells, config.limits, context.build, context.sandbox, slot, preload)
-        for exercise in exercises:
-            results.append(_grade_exercise(exercise, sub, session, config, context, notes))
+            # Every exercise's public cases first, the hidden ones after: a function that
+            # keeps a hidden case's inputs cannot show them in a later public case's error
+            # or returned value, whose feedback is in full.
+            for hidden in (False, True):
+                for p in progress:
+                    p.run(session, config, hidden)
+            results = [p.result() for p in progress]
+        else:
+            results = [
+                ExerciseResult(p.exercise, tuple(CaseResult(c, "not run", notes[-1]) for c in p.cases))
+                for p in progress
+            ]
     finally:
         if session is not None:
             session.close()
@@ -272,55 +286,62 @@ def grade_submission(
     return _record(sub, config, context, results, notes, time.monotonic() - started)
 
 
-def _grade_exercise(
-    exercise: Exercise,
-    sub: Submission,
-    session: Session | None,
-    config: GradingConfig,
-    context: RunContext,
-    notes: list[str],
-) -> ExerciseResult:
-    cases = exercise.grading_cases(config.seed, config.n_hidden, context.secret, sub.student)
-    if session is None:
-        return ExerciseResult(exercise, tuple(CaseResult(c, "not run", notes[-1]) for c in cases))
-    runner = (
-        None if exercise.run is call_with_inputs else [exercise.run.__module__, exercise.run.__qualname__]
-    )
-    outcomes: list[CaseResult] = []
-    used_reference = False
-    fatal = 0  # calls that timed out or ended the process
-    for k, case in enumerate(cases):
-        if fatal >= MAX_FATAL_CALLS:
-            reason = f"not run: the function timed out or ended its process on {fatal} earlier cases"
-            outcomes.append(CaseResult(case, "not run", reason))
-            continue
-        expected = exercise.expected(case)
-        event = session.call(exercise.function, runner, k, encode(case.inputs))
-        status = event["status"]
-        if status == "missing":
-            return _missing(exercise, cases, session)
-        if status == "ok":
-            try:
-                got = decode(event["value"])
-            except Exception:  # a malformed value is a wrong value, not a grader crash
-                outcomes.append(CaseResult(case, "failed", "the returned value could not be read"))
+@dataclass
+class _Progress:
+    """One exercise's grading so far: its cases, their outcomes, and what stops it."""
+
+    exercise: Exercise
+    cases: list[Case]
+    outcomes: dict[int, CaseResult] = field(default_factory=dict)
+    fatal: int = 0  # calls that timed out or ended the process
+    used_reference: bool = False
+    missing: ExerciseResult | None = None
+
+    def run(self, session: Session, config: GradingConfig, hidden: bool) -> None:
+        """Run the public (or the hidden) cases."""
+        exercise = self.exercise
+        runner = (
+            None if exercise.run is call_with_inputs else [exercise.run.__module__, exercise.run.__qualname__]
+        )
+        for k, case in enumerate(self.cases):
+            if case.hidden != hidden or self.missing is not None:
                 continue
-            outcomes.append(judge(exercise, case, expected, got))
-        elif status in ("timeout", "died"):
-            fatal += 1
-            reason = event["error"] or f"the call ran past its {config.limits.call_s:g} s limit"
-            outcomes.append(CaseResult(case, "error", reason))
-        else:
-            used_reference |= event["error"].startswith(NOT_AVAILABLE)
-            outcomes.append(CaseResult(case, "error", event["error"] or "unknown error"))
-    if used_reference:
+            if self.fatal >= MAX_FATAL_CALLS:
+                reason = f"not run: the function timed out or ended its process on {self.fatal} earlier cases"
+                self.outcomes[k] = CaseResult(case, "not run", reason)
+                continue
+            expected = exercise.expected(case)
+            event = session.call(exercise.function, runner, k, encode(case.inputs))
+            status = event["status"]
+            if status == "missing":
+                self.missing = _missing(exercise, self.cases, session)
+            elif status == "ok":
+                try:
+                    got = decode(event["value"])
+                except Exception:  # a malformed value is a wrong value, not a grader crash
+                    self.outcomes[k] = CaseResult(case, "failed", "the returned value could not be read")
+                    continue
+                self.outcomes[k] = judge(exercise, case, expected, got)
+            elif status in ("timeout", "died"):
+                self.fatal += 1
+                reason = event["error"] or f"the call ran past its {config.limits.call_s:g} s limit"
+                self.outcomes[k] = CaseResult(case, "error", reason)
+            else:
+                self.used_reference |= event["error"].startswith(NOT_AVAILABLE)
+                self.outcomes[k] = CaseResult(case, "error", event["error"] or "unknown error")
+
+    def result(self) -> ExerciseResult:
+        if self.missing is not None:
+            return self.missing
+        outcomes = tuple(self.outcomes[k] for k in range(len(self.cases)))
+        if not self.used_reference:
+            return ExerciseResult(self.exercise, outcomes)
         note = (
-            f"`{exercise.function}` is, or calls, the course's reference implementation "
-            f"(`{exercise.reference.__module__}.{exercise.reference.__name__}`) or a helper of it, "
+            f"`{self.exercise.function}` is, or calls, the course's reference implementation "
+            f"(`{self.exercise.reference.__module__}.{self.exercise.reference.__name__}`) or a helper of it, "
             "which is not available while grading: write the function yourself."
         )
-        return ExerciseResult(exercise, tuple(outcomes), note)
-    return ExerciseResult(exercise, tuple(outcomes))
+        return ExerciseResult(self.exercise, outcomes, note)
 
 
 def _missing(exercise: Exercise, cases: list, session: Session) -> ExerciseResult:

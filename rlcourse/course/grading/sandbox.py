@@ -11,6 +11,7 @@ capabilities), so that a process limit applies and nothing it could reach is wri
 
 from __future__ import annotations
 
+import functools
 import os
 import shutil
 import sys
@@ -32,11 +33,13 @@ class Sandbox:
         scratch_mb: the size of the tmpfs that is the worker's working folder.
         max_processes: the most processes (threads included) a submission may run, when
             the grader is root and can give it a user of its own.
+        missing: why there is no sandbox under ``--sandbox auto`` (empty otherwise).
     """
 
     bwrap: str = ""
     scratch_mb: int = 256
     max_processes: int = 256
+    missing: str = ""
 
     @property
     def enabled(self) -> bool:
@@ -49,7 +52,8 @@ class Sandbox:
 
     def describe(self) -> str:
         if not self.enabled:
-            return "no sandbox: submissions run with the grader's user rights (see the README's threat model)"
+            why = f" ({self.missing}; {INSTALL})" if self.missing else " (--sandbox off)"
+            return f"no sandbox{why}: submissions run with the grader's user rights (see the README's threat model)"
         who = (
             "a user of its own, no capabilities" if self.own_user else "the grader's user in a user namespace"
         )
@@ -105,17 +109,24 @@ def choose(mode: str, scratch_mb: int = 256) -> Sandbox:
     if problem:
         if mode == "required":
             raise RuntimeError(f"--sandbox required, but the sandbox cannot run here: {problem}; {INSTALL}")
-        return Sandbox(scratch_mb=scratch_mb)
+        return Sandbox(scratch_mb=scratch_mb, missing=problem)
     return Sandbox(bwrap=shutil.which("bwrap") or "", scratch_mb=scratch_mb)
 
 
 def unavailable() -> str:
     """Why the sandbox cannot run on this machine, or ``""`` when it can (tried for real)."""
-    import subprocess
-
     bwrap = shutil.which("bwrap")
     if not bwrap or not sys.platform.startswith("linux"):
         return "bubblewrap (bwrap) is not installed"
+    return _probe(bwrap, os.geteuid())
+
+
+@functools.cache
+def _probe(bwrap: str, euid: int) -> str:
+    """Start a sandboxed interpreter once per process (a grading run's first line)."""
+    import subprocess
+
+    del euid  # part of the cache key: the sandbox differs for root
     probe = Sandbox(bwrap=bwrap).command([sys.executable, "-I", "-c", "pass"], Path(sys.prefix), 0)
     try:
         done = subprocess.run(probe, capture_output=True, timeout=30)

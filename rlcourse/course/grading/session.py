@@ -104,18 +104,16 @@ class Session:
             "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
         }
         argv = [sys.executable, *bootstrap(self.build), str(cmd_r), str(evt_w)]
-        log = open(os.path.join(self._scratch, "process-output.log"), "wb")  # noqa: SIM115
         self._proc = subprocess.Popen(
             self.sandbox.command(argv, self.build, self.slot),
             stdin=subprocess.DEVNULL,
-            stdout=log,
-            stderr=log,
+            stdout=subprocess.DEVNULL,  # the worker captures the notebook's output itself; writes
+            stderr=subprocess.DEVNULL,  # to the raw descriptors go nowhere (and fill no disk)
             cwd=self._scratch,
             env=env,
             pass_fds=(cmd_r, evt_w),
             start_new_session=True,  # its own process group, so that children die with it
         )
-        log.close()
         os.close(cmd_r)
         os.close(evt_w)
         self._cmd, self._events, self._buffer = cmd_w, evt_r, b""
