@@ -52,8 +52,8 @@ lab: setup
 test: setup lint exercises unit notebooks
 
 lint: setup
-	$(VENV)/bin/ruff check rlcourse tests benchmarks notebooks solutions exercises conftest.py
-	$(VENV)/bin/ruff format --check rlcourse tests benchmarks notebooks solutions exercises conftest.py
+	$(VENV)/bin/ruff check rlcourse tests benchmarks tools notebooks solutions exercises conftest.py
+	$(VENV)/bin/ruff format --check rlcourse tests benchmarks tools notebooks solutions exercises conftest.py
 
 exercises: setup
 	$(VENV)/bin/rlcourse exercises check

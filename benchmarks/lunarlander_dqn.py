@@ -3,8 +3,9 @@
     .venv/bin/python benchmarks/lunarlander_dqn.py --seed 0 --steps 200000
 
 Trains ``DQNConfig.lunarlander()`` and every ``--every`` env steps evaluates the greedy
-policy on 20 episodes; prints each evaluation and stops at the first mean of at least 200
-(``--no-stop`` trains the full budget). Lecture 03's notebook quotes its result.
+policy on 20 episodes; prints each evaluation and stops once solved, a mean of at least
+200 at two consecutive evaluations (``--no-stop`` trains the full budget). Lecture 03's
+notebook quotes its result.
 """
 
 from __future__ import annotations

@@ -2,8 +2,9 @@
 
 A pair is one small entry: the task, the budget, the solve criterion, and two functions
 with the same signature ``train(env_id, steps, seed, callback, every)``. Each calls
-``callback(env_steps, act)`` every ``every`` env steps, where ``act(obs) -> action`` is the
-current greedy policy; a ``True`` from the callback stops training.
+``callback(env_steps, act)`` every ``every`` env steps, where ``act(obs_batch) -> actions``
+is the current greedy policy on a batch of observations (the evaluation harness plays
+its episodes side by side); a ``True`` from the callback stops training.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-Callback = Callable[[int, Callable[[Any], Any]], bool]
+Callback = Callable[[int, Callable[[np.ndarray], np.ndarray]], bool]
 Train = Callable[[str, int, int, Callback, int], None]
 
 
@@ -27,7 +28,8 @@ class Pair:
         name: short name, e.g. ``"dqn"``.
         env_id: the Gymnasium task.
         steps: the env-step budget of every run.
-        solve_return: the solve criterion: greedy mean return at least this.
+        solve_return: the solve criterion: greedy mean return at least this, at two
+            consecutive evaluations.
         eval_episodes: episodes per greedy evaluation.
         eval_every: env steps between evaluations (the same for both).
         ours: trains the rlcourse agent.
@@ -70,7 +72,7 @@ def ours_dqn(env_id: str, steps: int, seed: int, callback: Callback, every: int)
         env_id,
         config,
         seed,
-        callback=lambda step, agent: callback(step, agent.greedy_action),
+        callback=lambda step, agent: callback(step, agent.greedy_actions),
         callback_every=every,
     )
 
@@ -81,8 +83,8 @@ def sb3_dqn(env_id: str, steps: int, seed: int, callback: Callback, every: int) 
 
     model = DQN("MlpPolicy", env_id, seed=seed, device="cpu", verbose=0, **SB3_DQN_CARTPOLE)
 
-    def act(obs: Any) -> int:
-        return int(model.predict(obs, deterministic=True)[0])
+    def act(obs: np.ndarray) -> np.ndarray:  # a batch of observations -> their greedy actions
+        return model.predict(obs, deterministic=True)[0]
 
     class Every(BaseCallback):
         def _on_step(self) -> bool:

@@ -5,9 +5,12 @@
     python benchmarks/run.py --no-agents --suite   # only the course's times (make test)
 
 For each pair and seed, ours and the peer run alternately, each in a fresh process, on
-the same task and env-step budget. Every ``eval_every`` steps the same evaluator runs the
-current greedy policy for ``eval_episodes`` episodes (fixed evaluation seeds, the same for
-both); its time is excluded from the training time. Written to ``--out``: ``results.json``,
+the same task and env-step budget. Every ``eval_every`` steps the course's evaluation
+harness (``rlcourse.blocks.evaluation.EvaluationHarness``, the one lecture 03 uses) runs
+the current greedy policy for ``eval_episodes`` episodes (evaluation seeds fixed by the
+step, the same for both); its time is excluded from the training time. A run is solved
+when the greedy mean meets the pair's threshold at two consecutive evaluations, and the
+time to solve is the training time at the second. Written to ``--out``: ``results.json``,
 ``results.csv``, ``report.md`` (the tables) and ``return_vs_time.png``.
 """
 
@@ -36,34 +39,24 @@ TARGET_RATIO = 0.5
 
 
 def run_one(pair: Pair, impl: str, seed: int, steps: int, stop_at_solve: bool) -> dict[str, Any]:
-    """Train one agent in this process and measure it (called in a fresh process)."""
-    import gymnasium as gym
+    """Train one agent in this process and measure it (called in a fresh process).
 
-    from rlcourse.blocks.evaluation import evaluate_policy
+    The course's evaluation harness does the evaluating, timing and solve criterion, for
+    ours and the peer alike (the same one lecture 03's notebooks use).
+    """
+    from rlcourse.blocks.evaluation import EvaluationHarness
 
-    eval_env = gym.make(pair.env_id)
-    curve: list[tuple[int, float, float]] = []
-    excluded = {"wall": 0.0, "cpu": 0.0}
-    solved: dict[str, float] = {}
-    start_wall, start_cpu = time.perf_counter(), time.process_time()
-
-    def callback(step: int, act: Any) -> bool:
-        w0, c0 = time.perf_counter(), time.process_time()
-        train_wall = w0 - start_wall - excluded["wall"]  # training time so far, evaluations left out
-        train_cpu = c0 - start_cpu - excluded["cpu"]
-        mean = float(evaluate_policy(eval_env, act, pair.eval_episodes, seed=EVAL_SEED).mean())
-        excluded["wall"] += time.perf_counter() - w0
-        excluded["cpu"] += time.process_time() - c0
-        curve.append((step, train_wall, mean))
-        if not solved and mean >= pair.solve_return:
-            solved.update(steps=step, wall_s=train_wall, cpu_s=train_cpu)
-        return bool(solved) and stop_at_solve
-
+    harness = EvaluationHarness(
+        pair.env_id,
+        pair.solve_return,
+        n_episodes=pair.eval_episodes,
+        seed=EVAL_SEED,
+        stop=stop_at_solve,
+    )
     train = pair.ours if impl == "ours" else pair.peer
-    train(pair.env_id, steps, seed, callback, pair.eval_every)
-    wall = time.perf_counter() - start_wall - excluded["wall"]
-    cpu = time.process_time() - start_cpu - excluded["cpu"]
-    final = curve[-1][2] if curve else float("nan")
+    train(pair.env_id, steps, seed, harness, pair.eval_every)
+    wall, cpu = harness.training_time()
+    final = harness.returns[-1] if harness.returns else float("nan")
     return {
         "pair": pair.name,
         "impl": impl,
@@ -71,14 +64,17 @@ def run_one(pair: Pair, impl: str, seed: int, steps: int, stop_at_solve: bool) -
         "steps": steps,
         "train_wall_s": round(wall, 3),
         "train_cpu_s": round(cpu, 3),
-        "eval_wall_s": round(excluded["wall"], 3),
-        "solved_steps": solved.get("steps"),
-        "solved_wall_s": round(solved["wall_s"], 3) if solved else None,
-        "solved_cpu_s": round(solved["cpu_s"], 3) if solved else None,
+        "eval_wall_s": round(harness.eval_wall_s, 3),
+        "solved_steps": harness.solved_step,
+        "solved_wall_s": None if harness.solved_s is None else round(harness.solved_s, 3),
+        "solved_cpu_s": None if harness.solved_cpu_s is None else round(harness.solved_cpu_s, 3),
         "final_greedy_return": final,
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         # rounded like the totals above (rounding keeps their order: no curve time exceeds the total)
-        "curve": [(step, round(t, 3), g) for step, t, g in curve],
+        "curve": [
+            (step, round(t, 3), g)
+            for step, t, g in zip(harness.steps, harness.train_s, harness.returns, strict=True)
+        ],
     }
 
 
@@ -96,8 +92,8 @@ def agent_table(runs: list[dict[str, Any]], pair: Pair) -> str:
     seeds = sorted({s for _, s in by})
     lines = [
         f"**{pair.name} on {pair.env_id}** ({pair.steps} env steps; solved = greedy mean >= "
-        f"{pair.solve_return:g} over {pair.eval_episodes} episodes, checked every {pair.eval_every} steps; "
-        "evaluation time excluded)",
+        f"{pair.solve_return:g} over {pair.eval_episodes} episodes at two consecutive evaluations, "
+        f"checked every {pair.eval_every} steps; evaluation time excluded)",
         "",
         "| seed | ours: solve (s / steps) | peer: solve (s / steps) | ours/peer | ours final | peer final "
         "| ours train wall / CPU (s) | peer train wall / CPU (s) | peak MB ours / peer |",

@@ -6,6 +6,7 @@ import pytest
 from gymnasium.wrappers import TimeLimit
 
 from rlcourse.algos import linear_sarsa as ls
+from rlcourse.blocks.exploration import epsilon_greedy
 
 
 def test_sarsa_update_by_hand():
@@ -27,9 +28,10 @@ def test_q_values_and_greedy_tie_breaking():
     w = np.arange(12.0).reshape(3, 4)
     np.testing.assert_allclose(ls.q_values(w, np.array([0, 3])), [3.0, 11.0, 19.0])
     rng = np.random.default_rng(0)
-    picks = {ls.epsilon_greedy(np.zeros(3), 0.0, rng) for _ in range(50)}
+    picks = {epsilon_greedy(np.zeros(3), 0.0, rng) for _ in range(50)}
     assert picks == {0, 1, 2}  # ties are broken at random
-    assert ls.epsilon_greedy(np.array([0.0, 1.0, 0.0]), 0.0, rng) == 1
+    assert epsilon_greedy(np.array([0.0, 1.0, 0.0]), 0.0, rng) == 1
+    assert ls.epsilon_greedy is epsilon_greedy  # Sarsa acts with the course's one epsilon-greedy
 
 
 class _Forever(gym.Env):

@@ -5,15 +5,19 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from rlcourse.algos.online_q_network import OnlineQConfig, q_learning_target, train_q_network
+import rlcourse.algos.online_q_network as oq
+from rlcourse.algos.dqn import td_target
+from rlcourse.algos.online_q_network import OnlineQConfig, train_q_network
 
 
-def test_q_learning_target_bootstraps_unless_terminated():
+def test_the_target_is_dqns_and_bootstraps_unless_terminated():
     r = torch.tensor([1.0, 1.0, 0.0])
     q_next = torch.tensor([[2.0, 5.0], [2.0, 5.0], [-1.0, -3.0]])
-    terminated = torch.tensor([0.0, 1.0, 0.0])  # a truncated step is *not* terminated
-    y = q_learning_target(r, q_next, terminated, gamma=0.9)
+    terminated = torch.tensor([False, True, False])  # a truncated step is *not* terminated
+    y = td_target(r, q_next.max(dim=1).values, 0.9, terminated)
     torch.testing.assert_close(y, torch.tensor([1 + 0.9 * 5, 1.0, 0.9 * -1]))
+    assert oq.td_target is td_target  # one Q-learning target in the course
+    assert getattr(oq, "q_learning_target", td_target) is td_target  # at most another name for it
 
 
 def test_short_runs_are_deterministic_and_record_every_step():

@@ -9,7 +9,7 @@ import torch
 import rlcourse.envs.constant_reward as constant_reward
 from rlcourse.algos.dqn import DQNConfig, train_dqn
 from rlcourse.algos.dqn_experiments import train_until_solved
-from rlcourse.blocks.vector_evaluation import evaluate_batched
+from rlcourse.blocks.evaluation import evaluate_batched
 
 TINY = dict(
     total_steps=2_000,
@@ -30,7 +30,7 @@ def test_time_limit_only_env_is_learned_as_infinite_horizon(extension):
     # Reward 1 forever, cut by a 10-step time limit: q = 1 / (1 - gamma) = 10. Treating the time
     # limit as termination, one target in ten would be r = 1 alone: q = 0.9 (1 + 0.9 q) + 0.1 * 1,
     # q = 1 / 0.19 = 5.3 (checked: it learns 5.4 when truncated is stored as terminated).
-    result = train_dqn(constant_reward.ENV_ID, DQNConfig(**TINY, **extension), seed=0)
+    result = train_dqn(constant_reward.ENV_ID, DQNConfig(**TINY).with_extensions(**extension), seed=0)
     assert len(result.episode_lengths) == 200 and (result.episode_lengths == 10).all()
     with torch.no_grad():
         q = result.agent.q_values(torch.ones(1, 1))[0].numpy()
@@ -38,12 +38,13 @@ def test_time_limit_only_env_is_learned_as_infinite_horizon(extension):
 
 
 def test_dqn_solves_cartpole_quickly():
-    # The preset solved every seed of 0..4 within 20,000 steps when it was tuned; seed 2 at 14,000.
-    run = train_until_solved("CartPole-v1", DQNConfig.cartpole(total_steps=24_000), seed=2, threshold=475.0)
+    # Seed 0 meets 475 at 18,000 and 20,000 steps: solved (two evaluations in a row) at 20,000.
+    run = train_until_solved("CartPole-v1", DQNConfig.cartpole(total_steps=24_000), seed=0, threshold=475.0)
     result = run.result
     assert result.episode_lengths.sum() == pytest.approx(result.episode_returns.sum())  # +1 per step
     assert result.episode_ends[-1] <= result.env_steps
     assert run.solved, run.eval_returns
+    assert (run.eval_returns[-2:] >= 475.0).all() and result.env_steps == run.solved_step  # stopped there
     greedy = evaluate_batched("CartPole-v1", result.agent.greedy_actions, 20, seed=123)
     assert greedy.mean() > 400, greedy  # a random policy averages about 22
 
@@ -67,14 +68,14 @@ def test_callback_contract_and_early_stop_and_determinism():
 
 def test_every_extension_and_rainbow_runs():
     base = DQNConfig.cartpole(total_steps=600, learning_starts=200, batch_size=16)
-    for extra in [
-        dict(double=True),
-        dict(dueling=True),
-        dict(prioritized=True),
-        dict(noisy=True),
-        dict(tau=0.01),
+    for config in [
+        DQNConfig.cartpole(**{**base.__dict__, "double": True}),
+        DQNConfig.cartpole(**{**base.__dict__, "tau": 0.01}),
+        base.with_extensions(dueling=True),
+        base.with_extensions(prioritized=True),
+        base.with_extensions(noisy=True),
     ]:
-        assert train_dqn("CartPole-v1", DQNConfig.cartpole(**{**base.__dict__, **extra}), seed=0).updates > 0
+        assert train_dqn("CartPole-v1", config, seed=0).updates > 0
     phases = sum(1 for t in range(1, 601) if t >= 200 and t % base.train_freq == 0)
     assert train_dqn("CartPole-v1", base.with_rainbow(), seed=0).updates == phases * base.gradient_steps
 

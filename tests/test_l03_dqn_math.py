@@ -6,17 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from rlcourse.algos.dqn import (
-    DQNConfig,
-    NStepWindow,
-    categorical_projection,
-    discounted_reward_sum,
-    double_dqn_target,
-    dueling_aggregate,
-    n_step_return,
-    td_target,
-)
-from rlcourse.blocks.q_networks import NoisyLinear, QNetwork, nature_cnn_body
+from rlcourse.algos.dqn import Batch, DQNConfig, double_dqn_target, dqn_loss, td_target
+from rlcourse.algos.rainbow import NStepWindow, RainbowConfig, c51_loss, categorical_projection
+from rlcourse.blocks.q_networks import NoisyLinear, QNetwork, dueling_aggregate, nature_cnn_body
+from rlcourse.blocks.returns import discounted_reward_sum, n_step_return
 from rlcourse.blocks.schedules import linear_schedule
 
 T = torch.tensor
@@ -33,6 +26,26 @@ def test_td_target_stops_only_at_termination():
 def test_td_target_takes_per_sample_discounts_and_numpy():
     y = td_target(np.array([1.0, 2.0]), np.array([4.0, 4.0]), np.array([0.5, 0.25]), np.array([False, False]))
     np.testing.assert_allclose(y, [3.0, 3.0])
+
+
+def test_td_target_ignores_truncated_and_keeps_float32():
+    # The training loop calls it on the batch's NumPy views: float32 in, float32 out, so that
+    # the loss sees the same numbers as a torch computation would give.
+    r, q_next_max = np.array([1.0, 1.0], dtype=np.float32), np.array([10.0, 10.0], dtype=np.float32)
+    gamma = np.array([0.9, 0.9], dtype=np.float32)
+    terminated, truncated = np.array([False, True]), np.array([True, False])
+    y = td_target(r, q_next_max, gamma, terminated, truncated)
+    assert y.dtype == np.float32
+    np.testing.assert_array_equal(y, np.float32([1 + np.float32(0.9) * 10, 1.0]))  # truncated: bootstraps
+    torch.testing.assert_close(
+        torch.from_numpy(y),
+        td_target(*(torch.from_numpy(x) for x in (r, q_next_max, gamma, terminated))),
+        rtol=0,
+        atol=0,
+    )
+    assert td_target(np.array([2.0]), np.array([3.0]), 0.5, np.array([1.0])).tolist() == [
+        2.0
+    ]  # 0/1 floats too
 
 
 def test_double_dqn_target_selects_with_online_and_evaluates_with_target():
@@ -163,19 +176,132 @@ def test_nature_cnn_shapes():
 def test_linear_schedule_and_config_derived_values():
     assert linear_schedule(1.0, 0.0, 4, 1) == pytest.approx(0.75)
     assert linear_schedule(1.0, 0.0, 0, 0) == 0.0
-    config = DQNConfig(eps_start=1.0, eps_end=0.1, eps_decay_steps=100, total_steps=1000, per_beta0=0.4)
+    config = DQNConfig(eps_start=1.0, eps_end=0.1, eps_decay_steps=100, total_steps=1000)
     assert config.eps(50) == pytest.approx(0.55) and config.eps(10_000) == pytest.approx(0.1)
-    assert config.beta(500) == pytest.approx(0.7) and config.beta(1000) == 1.0
-    assert DQNConfig(noisy=True).eps(0) == 0.0
-    assert DQNConfig(n_atoms=5, v_min=0.0, v_max=4.0).support.tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]
+    ext = RainbowConfig(per_beta0=0.4)
+    assert ext.beta(500, total_steps=1000) == pytest.approx(0.7) and ext.beta(1000, total_steps=1000) == 1.0
+    assert DQNConfig().with_extensions(noisy=True).eps(0) == 0.0
+    net = QNetwork(torch.nn.Identity(), 4, (8,), 2, n_atoms=5, v_min=0.0, v_max=4.0)
+    assert net.support.tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]
     rainbow = DQNConfig.cartpole().with_rainbow()
-    assert rainbow.double and rainbow.dueling and rainbow.prioritized and rainbow.noisy
-    assert rainbow.distributional and rainbow.n_step == 3
+    assert (
+        rainbow.double and rainbow.rainbow.dueling and rainbow.rainbow.prioritized and rainbow.rainbow.noisy
+    )
+    assert rainbow.rainbow.distributional and rainbow.rainbow.n_step == 3
+    assert (rainbow.rainbow.v_min, rainbow.rainbow.v_max) == (0.0, 100.0)  # the preset's support is kept
+    plain = DQNConfig.cartpole()
+    assert not plain.double and plain.rainbow == RainbowConfig(v_min=0.0, v_max=100.0)  # all off
 
 
-@pytest.mark.parametrize(
-    "bad", [dict(gamma=1.5), dict(tau=0.0), dict(n_step=0), dict(network="resnet"), dict(v_min=1, v_max=0)]
-)
+@pytest.mark.parametrize("bad", [dict(gamma=1.5), dict(tau=0.0), dict(network="resnet"), dict(eps_end=1.5)])
 def test_config_rejects_bad_values(bad):
     with pytest.raises(ValueError, match="invalid DQNConfig"):
         DQNConfig(**bad)
+
+
+@pytest.mark.parametrize("bad", [dict(n_step=0), dict(v_min=1, v_max=0), dict(per_alpha=-1.0)])
+def test_rainbow_config_rejects_bad_values(bad):
+    with pytest.raises(ValueError, match="invalid RainbowConfig"):
+        RainbowConfig(**bad)
+
+
+def _linear_q(weight):
+    """Q(s, .) = W s for one-hot states s: Q-values read straight off the weight matrix."""
+    w = T(weight)  # (states, actions)
+    net = torch.nn.Linear(w.shape[0], w.shape[1], bias=False)
+    with torch.no_grad():
+        net.weight.copy_(w.T)
+    return net
+
+
+def _batch(**overrides):
+    eye = torch.eye(3)
+    fields = dict(
+        obs=eye[[0, 1]],
+        action=torch.tensor([1, 0]),
+        r=T([1.0, 2.0]),
+        next_obs=eye[[1, 2]],
+        terminated=T([False, True]),
+        truncated=T([True, False]),
+        discount=T([0.5, 0.5]),
+    )
+    return Batch(**{**fields, **overrides})
+
+
+def test_dqn_loss_hand_computed_and_semi_gradient():
+    # States 0, 1, 2 (one-hot); Q(s, a) = w[s, a].
+    q = _linear_q([[0.0, 4.0], [3.0, 1.0], [9.0, 9.0]])
+    q_targ = _linear_q([[0.0, 0.0], [2.0, 6.0], [7.0, 7.0]])
+    per_sample, td_error = dqn_loss(q, q_targ, _batch(), huber=False)
+    # Row 0: q(s0, a=1) = 4; s' = s1, truncated (not terminal): y = 1 + 0.5 * max(2, 6) = 4.
+    # Row 1: q(s1, a=0) = 3; s' = s2 terminal: y = 2.
+    torch.testing.assert_close(td_error, T([0.0, -1.0]))
+    torch.testing.assert_close(per_sample, T([0.0, 1.0]))
+    assert not td_error.requires_grad
+    per_sample.mean().backward()
+    assert q_targ.weight.grad is None  # the target is a constant: no gradient reaches theta^-
+    # d/dw[s1, 0] of (q - y)^2 / 2 samples = (3 - 2) = 1; nothing else moves.
+    torch.testing.assert_close(q.weight.grad, T([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0]]))
+
+
+def test_dqn_loss_double_and_huber():
+    q = _linear_q([[0.0, 4.0], [3.0, 1.0], [9.0, 9.0]])
+    q_targ = _linear_q([[0.0, 0.0], [2.0, 6.0], [7.0, 7.0]])
+    _, td_error = dqn_loss(q, q_targ, _batch(), double=True, huber=False)
+    # Row 0: the online net picks argmax_a q(s1, a) = 0, the target net scores it: y = 1 + 0.5 * 2 = 2.
+    torch.testing.assert_close(td_error, T([2.0 - 4.0, 2.0 - 3.0]))
+    big = _batch(r=T([21.0, 2.0]))  # TD error 20 on row 0: Huber is linear there (20 - 0.5)
+    per_sample, _ = dqn_loss(q, q_targ, big, huber=True)
+    torch.testing.assert_close(per_sample, T([19.5, 0.5]))
+
+
+def test_dqn_loss_calls_target_fn_on_numpy_with_both_flags():
+    seen = []
+
+    def target_fn(r, q_next_max, gamma, terminated, truncated):
+        seen.append((r, q_next_max, gamma, terminated, truncated))
+        return np.zeros_like(r)
+
+    q = _linear_q([[0.0, 4.0], [3.0, 1.0], [9.0, 9.0]])
+    _, td_error = dqn_loss(q, _linear_q([[0.0, 0.0], [2.0, 6.0], [7.0, 7.0]]), _batch(), target_fn=target_fn)
+    ((r, q_next_max, gamma, terminated, truncated),) = seen
+    assert all(isinstance(x, np.ndarray) for x in (r, q_next_max, gamma, terminated, truncated))
+    np.testing.assert_array_equal(q_next_max, [6.0, 7.0])
+    np.testing.assert_array_equal(truncated, [True, False])
+    torch.testing.assert_close(td_error, T([-4.0, -3.0]))
+
+
+def test_batch_shares_the_sampled_arrays():
+    sample = dict(
+        obs=np.zeros((2, 3), dtype=np.float32),
+        action=np.array([0, 1]),
+        r=np.array([1.0, 2.0], dtype=np.float32),
+        next_obs=np.ones((2, 3), dtype=np.float32),
+        terminated=np.array([False, True]),
+        truncated=np.array([False, False]),
+        n=np.array([1, 3]),
+    )
+    batch = Batch.from_sample(sample, gamma=0.5)
+    sample["r"][0] = 7.0
+    assert batch.r[0] == 7.0  # no copy
+    torch.testing.assert_close(batch.discount, T([0.5, 0.125]))  # gamma^m for an m-step transition
+
+
+def test_c51_loss_hand_computed():
+    # Two atoms z = (0, 1); logits of 0 everywhere: p = (0.5, 0.5) for every action.
+    q = QNetwork(torch.nn.Identity(), 2, (), 2, n_atoms=2, v_min=0.0, v_max=1.0)
+    for p in q.parameters():
+        torch.nn.init.zeros_(p)
+    batch = Batch(
+        obs=torch.zeros(1, 2),
+        action=torch.tensor([0]),
+        r=T([0.0]),
+        next_obs=torch.zeros(1, 2),
+        terminated=T([True]),
+        truncated=T([False]),
+        discount=T([0.9]),
+    )
+    per_sample, priority = c51_loss(q, q, batch, double=False)
+    # Terminal with r = 0: all mass on z = 0, m = (1, 0); the loss is -log p_0 = log 2.
+    torch.testing.assert_close(per_sample, T([float(np.log(2.0))]))
+    assert not priority.requires_grad and per_sample.requires_grad

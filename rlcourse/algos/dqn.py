@@ -1,25 +1,13 @@
-"""Deep Q-Networks (Mnih et al. 2015) and the extensions Rainbow combines (Hessel et al. 2018).
-
-One module, one training loop; each extension is a switch of :class:`DQNConfig`:
-
-=====================  ==============================================  ===========================
-extension              what changes                                    switch
-=====================  ==============================================  ===========================
-Double DQN             the online net picks a*, the target net          ``double``
-                       evaluates it (van Hasselt et al. 2016)
-dueling head           Q = V + (A - mean A)  (Wang et al. 2016)          ``dueling``
-prioritized replay     sample ~ |delta|^alpha, weights (N P)^-beta      ``prioritized``
-                       (Schaul et al. 2016)
-n-step returns         bootstrap after n rewards (Sutton 1988;          ``n_step``
-                       Rainbow uses n = 3)
-noisy nets             learned weight noise replaces epsilon-greedy     ``noisy``
-                       (Fortunato et al. 2018)
-distributional C51     a categorical return distribution on 51 atoms    ``distributional``
-                       (Bellemare et al. 2017)
-=====================  ==============================================  ===========================
+"""Deep Q-Networks (Mnih et al. 2015) and Double DQN (van Hasselt et al. 2016).
 
 Read it in the order of the pseudocode: hyperparameters -> targets (pure functions) ->
 the agent (network and action selection) -> the loss -> the training loop.
+
+Rainbow's other ingredients (dueling heads, prioritized replay, n-step returns, noisy
+nets, C51; Hessel et al. 2018) live in :mod:`rlcourse.algos.rainbow`, are switched on by
+``DQNConfig.rainbow``, and enter the loop at five named points: the buffer, the n-step
+window, the loss, the priority update and the noise reset. With all of them off, the
+loop below is plain DQN.
 
 Gymnasium >= 1.0 semantics: ``terminated`` and ``truncated`` are stored separately, and
 every target bootstraps unless ``terminated``. A time-limit truncation ends the episode
@@ -28,34 +16,34 @@ but not the task, so the value of the state where it happened is still bootstrap
 
 from __future__ import annotations
 
-import time
-from collections import deque
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
 
-from rlcourse.blocks.q_networks import QNetwork, dueling_aggregate, nature_cnn_body
-from rlcourse.blocks.replay import PrioritizedReplayBuffer, ReplayBuffer
-from rlcourse.blocks.returns import discounted_reward_sum, n_step_return
+from rlcourse.algos.rainbow import NStepWindow, RainbowConfig, c51_loss, make_buffer
+from rlcourse.blocks.evaluation import eval_mode
+from rlcourse.blocks.exploration import epsilon_greedy
+from rlcourse.blocks.q_networks import QNetwork, nature_cnn_body
+from rlcourse.blocks.replay import ReplayBuffer
 from rlcourse.blocks.schedules import linear_schedule
 from rlcourse.blocks.seeding import seed_everything
+from rlcourse.blocks.target_networks import hard_update, make_target, polyak_update
+from rlcourse.envs.make import make_env
 
 __all__ = [
     "Agent",
+    "Batch",
     "DQNConfig",
+    "TargetFn",
     "TrainResult",
-    "categorical_projection",
-    "discounted_reward_sum",
     "double_dqn_target",
     "dqn_loss",
-    "dueling_aggregate",
-    "make_env",
-    "n_step_return",
     "td_target",
     "train_dqn",
 ]
@@ -68,7 +56,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class DQNConfig:
-    """Hyperparameters of DQN and its extensions (the defaults are plain DQN)."""
+    """Hyperparameters of DQN (the defaults are plain DQN; ``rainbow`` adds the extensions)."""
 
     total_steps: int = 50_000
     """Environment steps to train for (CartPole: 10^4-10^5; Atari: 10^7-5*10^7)."""
@@ -108,31 +96,8 @@ class DQNConfig:
     """Clip the gradient's global L2 norm to this (None: no clipping; 1-10)."""
     double: bool = False
     """Double DQN target: a* from the online net, its value from the target net."""
-    dueling: bool = False
-    """Dueling head: Q(s, a) = V(s) + A(s, a) - mean_a' A(s, a')."""
-    prioritized: bool = False
-    """Proportional prioritized replay with a sum tree."""
-    per_alpha: float = 0.6
-    """Priority exponent alpha: P(i) ~ p_i^alpha (0 = uniform; 0.4-0.7)."""
-    per_beta0: float = 0.4
-    """Importance-sampling exponent beta at step 0, annealed linearly to 1 at total_steps."""
-    per_eps: float = 1e-6
-    """Added to |delta| so that every transition keeps a non-zero priority."""
-    n_step: int = 1
-    """n of the n-step return (1 = one-step Q-learning; Rainbow: 3)."""
-    noisy: bool = False
-    """Noisy linear layers (factorized Gaussian) for exploration, redrawn for every action and
-    update; epsilon is then 0."""
-    noisy_sigma0: float = 0.5
-    """Initial noise scale sigma_0 of the noisy layers (paper: 0.5)."""
-    distributional: bool = False
-    """C51: learn a categorical distribution of the return on ``n_atoms`` fixed atoms."""
-    n_atoms: int = 51
-    """Number of atoms of the C51 support (51 in the paper)."""
-    v_min: float = -10.0
-    """Lowest atom z_0 of the support (should cover the smallest discounted return)."""
-    v_max: float = 10.0
-    """Highest atom z_{N-1} (CartPole with gamma = 0.99: returns reach 1 / (1 - gamma) = 100)."""
+    rainbow: RainbowConfig = field(default_factory=RainbowConfig)
+    """Rainbow's other extensions (:class:`rlcourse.algos.rainbow.RainbowConfig`; all off)."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -148,29 +113,25 @@ class DQNConfig:
             "0 <= eps_end <= eps_start <= 1": 0.0 <= self.eps_end <= self.eps_start <= 1.0,
             "eps_decay_steps >= 0": self.eps_decay_steps >= 0,
             "network in ('mlp', 'nature_cnn')": self.network in ("mlp", "nature_cnn"),
-            "per_alpha >= 0 and 0 <= per_beta0 <= 1": self.per_alpha >= 0 and 0 <= self.per_beta0 <= 1,
-            "n_step >= 1": self.n_step >= 1,
-            "n_atoms >= 2 and v_min < v_max": self.n_atoms >= 2 and self.v_min < self.v_max,
             "max_grad_norm is None or > 0": self.max_grad_norm is None or self.max_grad_norm > 0,
         }
         failed = [rule for rule, ok in checks.items() if not ok]
         if failed:
             raise ValueError(f"invalid DQNConfig: {', '.join(failed)} does not hold ({self})")
 
-    @property
-    def support(self) -> torch.Tensor:
-        """The C51 atoms z_i = v_min + i (v_max - v_min) / (N - 1), shape ``(n_atoms,)``."""
-        return torch.linspace(self.v_min, self.v_max, self.n_atoms)
-
     def eps(self, t: int) -> float:
         """Epsilon at environment step ``t`` (0 with noisy nets: their noise explores)."""
-        if self.noisy:
+        if self.rainbow.noisy:
             return 0.0
         return linear_schedule(self.eps_start, self.eps_end, self.eps_decay_steps, t)
 
-    def beta(self, t: int) -> float:
-        """Prioritized replay's beta at step ``t``: beta_0 -> 1 over training."""
-        return linear_schedule(self.per_beta0, 1.0, self.total_steps, t)
+    def with_extensions(self, **switches: Any) -> DQNConfig:
+        """This config with some of Rainbow's fields changed, e.g. ``with_extensions(n_step=3)``."""
+        return replace(self, rainbow=replace(self.rainbow, **switches))
+
+    def with_rainbow(self) -> DQNConfig:
+        """This config with Double DQN and all five of Rainbow's other extensions on (n = 3)."""
+        return replace(self, double=True, rainbow=self.rainbow.all_on())
 
     @classmethod
     def cartpole(cls, **overrides: Any) -> DQNConfig:
@@ -179,7 +140,7 @@ class DQNConfig:
         The replay ratio of rl-baselines3-zoo's tuned DQN (one gradient step per two env
         steps), done in phases of 32 steps with the target copied after each phase; the
         squared loss, since Huber's capped gradient learns CartPole's Q-scale of about
-        1 / (1 - gamma) = 100 slowly.
+        1 / (1 - gamma) = 100 slowly. C51's support, if switched on, is [0, 100].
         """
         settings: dict[str, Any] = dict(
             total_steps=50_000,
@@ -194,15 +155,14 @@ class DQNConfig:
             eps_end=0.04,
             hidden=(64, 64),
             huber=False,
-            v_min=0.0,
-            v_max=100.0,
+            rainbow=RainbowConfig(v_min=0.0, v_max=100.0),
         )
         settings.update(overrides)
         return cls(**settings)
 
     @classmethod
     def lunarlander(cls, **overrides: Any) -> DQNConfig:
-        """A DQN for LunarLander-v3 (returns of -200..300; 200 counts as solved)."""
+        """A Double DQN for LunarLander-v3 (returns of -200..300; 200 counts as solved)."""
         settings: dict[str, Any] = dict(
             total_steps=200_000,
             lr=6.3e-4,
@@ -216,17 +176,10 @@ class DQNConfig:
             eps_end=0.05,
             hidden=(256, 256),
             double=True,
-            v_min=-300.0,
-            v_max=300.0,
+            rainbow=RainbowConfig(v_min=-300.0, v_max=300.0),
         )
         settings.update(overrides)
         return cls(**settings)
-
-    def with_rainbow(self) -> DQNConfig:
-        """This config with all six extensions on (Rainbow's ingredients, n = 3)."""
-        return replace(
-            self, double=True, dueling=True, prioritized=True, n_step=3, noisy=True, distributional=True
-        )
 
 
 # ----------------------------------------------------------------------------------------
@@ -234,23 +187,26 @@ class DQNConfig:
 # ----------------------------------------------------------------------------------------
 
 
-def td_target(r: Any, q_next_max: Any, gamma: Any, terminated: Any) -> Any:
+def td_target(r: Any, q_next_max: Any, gamma: Any, terminated: Any, truncated: Any = None) -> Any:
     """The Q-learning target y = r + gamma (1 - terminated) max_a' q_targ(s', a').
 
-    Only ``terminated`` stops bootstrapping. A transition cut by a time limit
-    (``truncated``) is not terminal: its s' has a value, and the target uses it.
+    Only ``terminated`` stops bootstrapping. ``truncated`` is taken and deliberately not
+    used: a transition cut by a time limit is not terminal, its s' has a value, and the
+    target uses it (reading truncated as terminal is the old ``done`` bug).
 
     Args:
         r: rewards (for n-step transitions, the discounted sum of the n rewards), ``(B,)``.
         q_next_max: max_a' q_targ(s', a'), ``(B,)``.
         gamma: the discount, a float or ``(B,)`` (gamma ** n for n-step transitions).
-        terminated: True (or 1.0) where s' is terminal, ``(B,)``.
+        terminated: True (or 1) where s' is terminal, ``(B,)``.
+        truncated: True where a time limit cut the episode at s', ``(B,)``; unused.
 
     >>> td_target(torch.tensor([1.0, 1.0]), torch.tensor([5.0, 5.0]), 0.9, torch.tensor([False, True]))
     tensor([5.5000, 1.0000])
     """
-    not_terminal = 1.0 - terminated * 1.0  # "* 1.0" turns bool arrays into floats
-    return r + gamma * not_terminal * q_next_max
+    del truncated
+    not_terminal = terminated == 0  # a mask: multiplying by it keeps float32 float32
+    return r + gamma * q_next_max * not_terminal
 
 
 def double_dqn_target(r: Any, q_next_online: Any, q_next_targ: Any, gamma: Any, terminated: Any) -> Any:
@@ -280,62 +236,13 @@ def double_dqn_target(r: Any, q_next_online: Any, q_next_targ: Any, gamma: Any, 
     return td_target(r, q_eval, gamma, terminated)
 
 
-def categorical_projection(
-    p_next: torch.Tensor, r: torch.Tensor, gamma: Any, terminated: torch.Tensor, z: torch.Tensor
-) -> torch.Tensor:
-    """Project the distribution of r + gamma z (z ~ p_next) back onto the support z (C51).
-
-    Bellemare et al. 2017, Algorithm 1: each atom z_j moves to Tz_j = r + gamma (1 -
-    terminated) z_j, clipped to [v_min, v_max]; its mass p_j is split between the two
-    neighbouring atoms l = floor(b_j), u = ceil(b_j) of b_j = (Tz_j - v_min) / dz, in
-    proportion to closeness. Mass is preserved, and (inside the support) so is the mean.
-
-    Args:
-        p_next: the target distribution at (s', a*), shape ``(B, N)``, rows summing to 1.
-        r: rewards, ``(B,)``.
-        gamma: the discount, a float or ``(B,)``.
-        terminated: True where s' is terminal, ``(B,)``.
-        z: the support, increasing and evenly spaced, ``(N,)``.
-
-    Returns:
-        The projected distribution m, shape ``(B, N)``.
-    """
-    B, N = p_next.shape
-    if z.shape != (N,):
-        raise ValueError(f"p_next has {N} atoms but the support has shape {tuple(z.shape)}")
-    v_min, v_max = float(z[0]), float(z[-1])
-    dz = (v_max - v_min) / (N - 1)
-    gamma = torch.as_tensor(gamma, dtype=p_next.dtype).reshape(-1, 1)
-    not_terminal = 1.0 - terminated.to(p_next.dtype).reshape(-1, 1)
-    tz = (r.reshape(-1, 1) + gamma * not_terminal * z.reshape(1, -1)).clamp(v_min, v_max)
-    b = (tz - v_min) / dz
-    l, u = b.floor(), b.ceil()
-    # When b lands exactly on an atom, l = u and both weights below are 0: give it all to l.
-    w_l = (u - b) + (l == u).to(p_next.dtype)
-    w_u = b - l
-    m = torch.zeros_like(p_next)
-    offset = (torch.arange(B) * N).reshape(-1, 1)
-    m.view(-1).index_add_(0, (l.long() + offset).view(-1), (p_next * w_l).view(-1))
-    m.view(-1).index_add_(0, (u.long().clamp(max=N - 1) + offset).view(-1), (p_next * w_u).view(-1))
-    return m
-
-
 # ----------------------------------------------------------------------------------------
 # The agent: a Q-network and how it picks actions
 # ----------------------------------------------------------------------------------------
 
 
-def make_env(env_id: str, **kwargs: Any) -> gym.Env:
-    """``gym.make(env_id)``; Atari ids (``"ALE/..."``) get the DQN paper's preprocessing."""
-    if env_id.startswith("ALE/"):
-        from rlcourse.envs.atari import make_atari_env  # ale-py is only loaded for Atari
-
-        return make_atari_env(env_id, **kwargs)
-    return gym.make(env_id, **kwargs)
-
-
 def build_q_network(config: DQNConfig, obs_shape: tuple[int, ...], n_actions: int) -> QNetwork:
-    """The Q-network the config asks for."""
+    """The Q-network the config asks for (an MLP or the Nature CNN; Rainbow's heads)."""
     if config.network == "nature_cnn":
         if len(obs_shape) != 3:
             raise ValueError(f"the Nature CNN takes (frames, 84, 84) observations; got shape {obs_shape}")
@@ -344,15 +251,18 @@ def build_q_network(config: DQNConfig, obs_shape: tuple[int, ...], n_actions: in
         if len(obs_shape) != 1:
             raise ValueError(f"the MLP takes flat observations; got shape {obs_shape}")
         body, n_features = nn.Identity(), obs_shape[0]
+    ext = config.rainbow
     return QNetwork(
         body,
         n_features,
         config.hidden,
         n_actions,
-        dueling=config.dueling,
-        noisy=config.noisy,
-        n_atoms=config.n_atoms if config.distributional else 1,
-        sigma0=config.noisy_sigma0,
+        dueling=ext.dueling,
+        noisy=ext.noisy,
+        n_atoms=ext.n_atoms if ext.distributional else 1,
+        sigma0=ext.noisy_sigma0,
+        v_min=ext.v_min,
+        v_max=ext.v_max,
     )
 
 
@@ -362,51 +272,30 @@ class Agent:
 
     Attributes:
         q: the online network.
-        config: the hyperparameters (they say whether the head is distributional).
-        n_actions: |A|.
     """
 
     q: QNetwork
-    config: DQNConfig
-    n_actions: int
-    z: torch.Tensor = field(init=False)
 
-    def __post_init__(self) -> None:
-        self.z = self.config.support
-
-    def q_values(self, obs: torch.Tensor, net: nn.Module | None = None) -> torch.Tensor:
-        """Expected Q(s, .) of a batch, ``(B, A)``; for C51 the mean sum_i p_i z_i."""
-        out = (net or self.q)(obs)
-        if self.config.distributional:
-            return (out.softmax(dim=-1) * self.z).sum(dim=-1)
-        return out
-
-    @torch.inference_mode()
-    def greedy_action(self, obs: np.ndarray) -> int:
-        """argmax_a Q(s, a) for one observation (noisy layers use their mean weights)."""
-        if self.config.noisy:
-            self.q.eval()
-            a = int(self.q_values(torch.as_tensor(obs)[None]).argmax())
-            self.q.train()
-            return a
-        return int(self.q_values(torch.as_tensor(obs)[None]).argmax())
+    def q_values(self, obs: torch.Tensor) -> torch.Tensor:
+        """Q(s, .) of a batch, ``(B, A)`` (for C51 the mean of each action's distribution)."""
+        return self.q.q_values(obs)
 
     @torch.inference_mode()
     def greedy_actions(self, obs: np.ndarray) -> np.ndarray:
         """argmax_a Q(s, a) for a batch of observations ``(n, ...)`` -> ``(n,)`` (for evaluation)."""
-        self.q.eval()  # noisy layers: the mean weights
-        a = self.q_values(torch.as_tensor(obs)).argmax(dim=1).numpy()
-        self.q.train()
-        return a
+        with eval_mode(self.q):  # noisy layers: the mean weights
+            return self.q.q_values(torch.as_tensor(obs)).argmax(dim=1).numpy()
+
+    def greedy_action(self, obs: np.ndarray) -> int:
+        """argmax_a Q(s, a) for one observation."""
+        return int(self.greedy_actions(obs[None])[0])
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, eps: float, rng: np.random.Generator) -> int:
         """Epsilon-greedy on the current network; with noisy layers, on a fresh draw of the noise."""
-        if rng.random() < eps:
-            return int(rng.integers(self.n_actions))
-        if self.config.noisy:  # the noise is the exploration: a new draw for every action
+        if self.q.noisy:  # the noise is the exploration: a new draw for every action
             self.q.reset_noise()
-        return int(self.q_values(torch.as_tensor(obs)[None]).argmax())
+        return epsilon_greedy(self.q.q_values(torch.as_tensor(obs)[None])[0].numpy(), eps, rng)
 
 
 # ----------------------------------------------------------------------------------------
@@ -414,60 +303,64 @@ class Agent:
 # ----------------------------------------------------------------------------------------
 
 
-def dqn_loss(
-    agent: Agent,
-    q_targ: nn.Module,
-    batch: dict[str, torch.Tensor],
-    target_fn: Callable[..., np.ndarray] | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The loss of one minibatch, and each sample's TD error (for the priorities).
+class Batch(NamedTuple):
+    """A minibatch of transitions as tensors that share the replay buffer's sampled arrays."""
 
-    Expected-value heads: the (importance-weighted) Huber or squared error between
-    q(s, a) and the target. C51: the cross-entropy between the projected target
-    distribution and the predicted one; its per-sample value is the "TD error" that
-    prioritized replay uses (Hessel et al. 2018).
+    obs: torch.Tensor
+    action: torch.Tensor
+    r: torch.Tensor
+    next_obs: torch.Tensor
+    terminated: torch.Tensor
+    truncated: torch.Tensor
+    discount: torch.Tensor
+    """gamma^m, where m is the number of steps a transition spans (1 without n-step returns)."""
+
+    @classmethod
+    def from_sample(cls, sample: dict[str, np.ndarray], gamma: float) -> Batch:
+        t = {
+            k: torch.from_numpy(sample[k])
+            for k in ("obs", "action", "r", "next_obs", "terminated", "truncated")
+        }
+        return cls(**t, discount=gamma ** torch.from_numpy(sample["n"]).to(torch.float32))
+
+
+TargetFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+"""``target_fn(r, q_next_max, gamma, terminated, truncated) -> y`` on NumPy arrays of shape ``(B,)``."""
+
+
+def dqn_loss(
+    q: nn.Module,
+    q_targ: nn.Module,
+    batch: Batch,
+    double: bool = False,
+    huber: bool = True,
+    target_fn: TargetFn = td_target,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each sample's loss l(y - q(s, a)), and its TD error delta = y - q(s, a).
 
     Args:
-        agent: the learner (its online network gets the gradient).
+        q: the online network theta (it gets the gradient).
         q_targ: the frozen target network theta^-.
-        batch: tensors ``obs, action, r, next_obs, terminated, truncated, discount, weight``.
-        target_fn: an alternative to :func:`td_target` (the exercises' capstone); called on
-            numpy arrays ``(r, q_next_max, discount, terminated, truncated)``.
+        batch: the minibatch.
+        double: the Double DQN target instead of ``target_fn``.
+        huber: the Huber loss instead of the squared error.
+        target_fn: the one-step target, called on NumPy arrays (the exercises' convention);
+            :func:`td_target` by default.
 
     Returns:
-        (loss, td_error): a scalar to minimise, and a ``(B,)`` tensor without gradient.
+        (per-sample loss ``(B,)``, TD error ``(B,)`` without gradient).
     """
-    config = agent.config
-    q, a = agent.q, batch["action"]
-    if config.distributional:
-        rows = torch.arange(a.shape[0])
-        logp = q(batch["obs"])[rows, a].log_softmax(dim=-1)  # log p_i(s, a), (B, N)
-        with torch.no_grad():  # semi-gradient: the target is a constant
-            p_next = q_targ(batch["next_obs"]).softmax(dim=-1)  # (B, A, N)
-            selector = q if config.double else q_targ
-            a_star = agent.q_values(batch["next_obs"], selector).argmax(dim=1)
-            m = categorical_projection(
-                p_next[rows, a_star], batch["r"], batch["discount"], batch["terminated"], agent.z
-            )
-        per_sample = -(m * logp).sum(dim=-1)
-        return (batch["weight"] * per_sample).mean(), per_sample.detach()
-
-    q_sa = q(batch["obs"]).gather(1, a[:, None]).squeeze(1)
+    q_sa = q(batch.obs).gather(1, batch.action[:, None]).squeeze(1)
     with torch.no_grad():  # semi-gradient: the target is a constant
-        q_next_targ = q_targ(batch["next_obs"])
-        if config.double:
-            y = double_dqn_target(
-                batch["r"], q(batch["next_obs"]), q_next_targ, batch["discount"], batch["terminated"]
-            )
-        elif target_fn is not None:
-            args = (batch["r"], q_next_targ.max(dim=1).values, batch["discount"])
-            y = target_fn(*(x.numpy() for x in args), batch["terminated"].numpy(), batch["truncated"].numpy())
-            y = torch.as_tensor(np.asarray(y), dtype=torch.float32)
+        q_next_targ = q_targ(batch.next_obs)
+        if double:
+            y = double_dqn_target(batch.r, q(batch.next_obs), q_next_targ, batch.discount, batch.terminated)
         else:
-            y = td_target(batch["r"], q_next_targ.max(dim=1).values, batch["discount"], batch["terminated"])
-    err = nn.functional.huber_loss if config.huber else nn.functional.mse_loss
-    loss = (batch["weight"] * err(q_sa, y, reduction="none")).mean()
-    return loss, (y - q_sa).detach()
+            # The target is a constant, so NumPy can compute it; .numpy() shares memory.
+            args = (batch.r, q_next_targ.max(dim=1).values, batch.discount, batch.terminated, batch.truncated)
+            y = torch.as_tensor(target_fn(*(x.numpy() for x in args)), dtype=torch.float32)
+    err = nn.functional.huber_loss if huber else nn.functional.mse_loss
+    return err(q_sa, y, reduction="none"), (y - q_sa).detach()
 
 
 # ----------------------------------------------------------------------------------------
@@ -486,8 +379,6 @@ class TrainResult:
         agent: the trained agent (``agent.greedy_action(obs)`` is the learned policy).
         env_steps: env steps taken (fewer than ``total_steps`` if the callback stopped it).
         updates: gradient steps taken.
-        wall_s: wall-clock seconds of the run, callback time included.
-        callback_s: wall-clock seconds spent in the callback.
     """
 
     episode_returns: np.ndarray
@@ -496,34 +387,6 @@ class TrainResult:
     agent: Agent
     env_steps: int
     updates: int
-    wall_s: float
-    callback_s: float
-
-
-class NStepWindow:
-    """Turns a stream of one-step transitions into n-step ones (``n = 1``: passes them on).
-
-    A transition leaves when its window holds n steps, or when the episode ends; at an
-    end every transition still waiting leaves with the shorter window up to that end.
-    """
-
-    def __init__(self, n: int, gamma: float) -> None:
-        self.n, self.gamma = n, gamma
-        self.window: deque[tuple[Any, ...]] = deque()
-
-    def push(
-        self, obs: np.ndarray, a: int, r: float, next_obs: np.ndarray, terminated: bool, truncated: bool
-    ) -> list[tuple[Any, ...]]:
-        """Add a step; return the n-step transitions (s, a, g, s', terminated, truncated, m) now complete."""
-        self.window.append((obs, a, r, next_obs, terminated, truncated))
-        out = []
-        while self.window and (len(self.window) == self.n or terminated or truncated):
-            steps = list(self.window)
-            g, m = discounted_reward_sum([s[2] for s in steps], [s[4] or s[5] for s in steps], self.gamma)
-            last = steps[m - 1]
-            out.append((steps[0][0], steps[0][1], g, last[3], last[4], last[5], m))
-            self.window.popleft()
-        return out
 
 
 def train_dqn(
@@ -533,7 +396,7 @@ def train_dqn(
     callback: Callable[[int, Agent], bool] | None = None,
     callback_every: int = 1000,
     *,
-    target_fn: Callable[..., np.ndarray] | None = None,
+    target_fn: TargetFn = td_target,
 ) -> TrainResult:
     """Train a DQN (with the extensions ``config`` switches on) on a Gymnasium env.
 
@@ -544,87 +407,60 @@ def train_dqn(
         callback: called as ``callback(env_steps, agent)`` every ``callback_every`` env
             steps; training stops when it returns True.
         callback_every: env steps between callback calls.
-        target_fn: replaces :func:`td_target` (plain DQN only); see :func:`dqn_loss`.
+        target_fn: the one-step target of plain DQN (see :func:`dqn_loss`); the exercises'
+            capstone passes the student's :func:`td_target` here.
 
     Returns:
         A :class:`TrainResult`.
     """
     if callback_every < 1:
         raise ValueError(f"callback_every must be >= 1; got {callback_every}")
-    if target_fn is not None and (config.double or config.distributional):
+    if target_fn is not td_target and (config.double or config.rainbow.distributional):
         raise ValueError("target_fn replaces the one-step target of plain (non-double, non-C51) DQN")
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # small networks: thread start-up costs more than it saves
-    try:
-        return _train(env_id, config, seed, callback, callback_every, target_fn)
-    finally:
-        torch.set_num_threads(threads)
+    with _one_torch_thread():  # small networks: thread start-up costs more than it saves
+        rng = seed_everything(seed)
+        env = make_env(env_id)
+        if not isinstance(env.action_space, gym.spaces.Discrete):
+            raise ValueError(f"DQN needs a discrete action space; {env_id} has {env.action_space}")
+        q = build_q_network(config, env.observation_space.shape, int(env.action_space.n))
+        q_targ = make_target(q)
+        opt = torch.optim.Adam(q.parameters(), lr=config.lr, fused=True)  # fused: faster on CPU
+        agent = Agent(q)
+        buffer = make_buffer(
+            config.buffer_size, env.observation_space, config.rainbow
+        )  # Rainbow: prioritized
+        window = NStepWindow(config.rainbow.n_step, config.gamma)  # n = 1: transitions pass through
 
+        returns, lengths, ends = [], [], []
+        ep_return, ep_len, updates = 0.0, 0, 0
+        obs, _ = env.reset(seed=seed)
+        t = 0
+        for t in range(1, config.total_steps + 1):
+            a = agent.act(obs, config.eps(t - 1), rng)
+            next_obs, r, terminated, truncated, _ = env.step(a)
+            for transition in window.push(obs, a, float(r), next_obs, terminated, truncated):
+                buffer.add(*transition)
+            ep_return, ep_len = ep_return + float(r), ep_len + 1
+            obs = next_obs
+            if terminated or truncated:
+                returns.append(ep_return)
+                lengths.append(ep_len)
+                ends.append(t)
+                ep_return, ep_len = 0.0, 0
+                obs, _ = env.reset()
 
-def _train(
-    env_id: str,
-    config: DQNConfig,
-    seed: int,
-    callback: Callable[[int, Agent], bool] | None,
-    callback_every: int,
-    target_fn: Callable[..., np.ndarray] | None,
-) -> TrainResult:
-    start = time.perf_counter()
-    rng = seed_everything(seed)
-    env = make_env(env_id)
-    if not isinstance(env.action_space, gym.spaces.Discrete):
-        raise ValueError(f"DQN needs a discrete action space; {env_id} has {env.action_space}")
-    obs_space = env.observation_space
-    n_actions = int(env.action_space.n)
-    agent = Agent(build_q_network(config, obs_space.shape, n_actions), config, n_actions)
-    q_targ = build_q_network(config, obs_space.shape, n_actions)
-    q_targ.load_state_dict(agent.q.state_dict())
-    q_targ.requires_grad_(False)
-    opt = torch.optim.Adam(agent.q.parameters(), lr=config.lr, fused=True)  # fused: faster on CPU
-    online_params, targ_params = list(agent.q.parameters()), list(q_targ.parameters())
-    if config.prioritized:
-        buffer = PrioritizedReplayBuffer(
-            config.buffer_size, obs_space.shape, config.per_alpha, config.per_eps, obs_space.dtype
-        )
-    else:
-        buffer = ReplayBuffer(config.buffer_size, obs_space.shape, obs_space.dtype)
-    window = NStepWindow(config.n_step, config.gamma)
+            if t >= config.learning_starts and t % config.train_freq == 0:
+                for _ in range(config.gradient_steps):
+                    _gradient_step(q, q_targ, opt, buffer, config, t, rng, target_fn)
+                    updates += 1
+                    if config.tau < 1.0:  # Polyak averaging: theta^- <- tau theta + (1 - tau) theta^-
+                        polyak_update(q_targ, q, config.tau)
+                    elif updates % config.target_update_every == 0:  # hard copy every C steps
+                        hard_update(q_targ, q)
 
-    returns, lengths, ends = [], [], []
-    ep_return, ep_len, updates, callback_s = 0.0, 0, 0, 0.0
-    obs, _ = env.reset(seed=seed)
-    t = 0
-    for t in range(1, config.total_steps + 1):
-        a = agent.act(obs, config.eps(t - 1), rng)
-        next_obs, r, terminated, truncated, _ = env.step(a)
-        for transition in window.push(obs, a, float(r), next_obs, terminated, truncated):
-            buffer.add(*transition)
-        ep_return, ep_len = ep_return + float(r), ep_len + 1
-        obs = next_obs
-        if terminated or truncated:
-            returns.append(ep_return)
-            lengths.append(ep_len)
-            ends.append(t)
-            ep_return, ep_len = 0.0, 0
-            obs, _ = env.reset()
-
-        if t >= config.learning_starts and t % config.train_freq == 0:
-            for _ in range(config.gradient_steps):
-                _gradient_step(agent, q_targ, opt, buffer, config, t, rng, target_fn)
-                updates += 1
-                if config.tau < 1.0:  # Polyak averaging: theta^- <- tau theta + (1 - tau) theta^-
-                    with torch.no_grad():
-                        torch._foreach_lerp_(targ_params, online_params, config.tau)
-                elif updates % config.target_update_every == 0:  # hard copy every C steps
-                    q_targ.load_state_dict(agent.q.state_dict())
-
-        if callback is not None and t % callback_every == 0:
-            c0 = time.perf_counter()
-            stop = callback(t, agent)
-            callback_s += time.perf_counter() - c0
-            if stop:
+            if callback is not None and t % callback_every == 0 and callback(t, agent):
                 break
-    env.close()
+        env.close()
     return TrainResult(
         episode_returns=np.array(returns),
         episode_lengths=np.array(lengths, dtype=np.int64),
@@ -632,35 +468,50 @@ def _train(
         agent=agent,
         env_steps=t,
         updates=updates,
-        wall_s=time.perf_counter() - start,
-        callback_s=callback_s,
     )
 
 
 def _gradient_step(
-    agent: Agent,
-    q_targ: nn.Module,
+    q: QNetwork,
+    q_targ: QNetwork,
     opt: torch.optim.Optimizer,
     buffer: ReplayBuffer,
     config: DQNConfig,
     t: int,
     rng: np.random.Generator,
-    target_fn: Callable[..., np.ndarray] | None,
+    target_fn: TargetFn,
 ) -> None:
-    if config.prioritized:
-        sample = buffer.sample(config.batch_size, rng, beta=config.beta(t))
+    ext = config.rainbow
+    if ext.prioritized:  # Rainbow: draw by priority; beta anneals the correction to 1
+        sample = buffer.sample(config.batch_size, rng, beta=ext.beta(t, config.total_steps))
     else:
         sample = buffer.sample(config.batch_size, rng)
-    batch = {k: torch.from_numpy(v) for k, v in sample.items() if k != "idx"}  # no copies
-    batch["discount"] = config.gamma ** batch.pop("n").to(torch.float32)  # gamma^m, m = steps spanned
-    if config.noisy:  # fresh noise for every update, in both networks
-        agent.q.reset_noise()
+    batch = Batch.from_sample(sample, config.gamma)  # no copies
+    if ext.noisy:  # Rainbow: fresh noise for every update, in both networks
+        q.reset_noise()
         q_targ.reset_noise()
-    loss, td_error = dqn_loss(agent, q_targ, batch, target_fn)
+    if ext.distributional:  # Rainbow: C51's cross-entropy
+        per_sample, td_error = c51_loss(q, q_targ, batch, config.double)
+    else:
+        per_sample, td_error = dqn_loss(q, q_targ, batch, config.double, config.huber, target_fn)
+    if ext.prioritized:  # importance-sampling weights undo the bias of prioritized sampling
+        loss = (torch.from_numpy(sample["weight"]) * per_sample).mean()
+    else:
+        loss = per_sample.mean()
     opt.zero_grad(set_to_none=True)
     loss.backward()
     if config.max_grad_norm is not None:
-        nn.utils.clip_grad_norm_(opt.param_groups[0]["params"], config.max_grad_norm, foreach=True)
+        nn.utils.clip_grad_norm_(q.parameters(), config.max_grad_norm, foreach=True)
     opt.step()
-    if config.prioritized:
+    if ext.prioritized:  # p_i = |delta_i| + eps for the replayed transitions
         buffer.update_priorities(sample["idx"], td_error.numpy())
+
+
+@contextlib.contextmanager
+def _one_torch_thread() -> Iterator[None]:
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)

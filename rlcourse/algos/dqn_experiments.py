@@ -1,8 +1,9 @@
 """The experiments of lecture 03 around :func:`rlcourse.algos.dqn.train_dqn`.
 
-- :func:`train_until_solved`: train, evaluate the greedy policy every few thousand steps,
-  stop at the first evaluation that meets the solve criterion; evaluation time is kept
-  out of the training time, as the benchmark does.
+- :func:`train_until_solved`: train, evaluate the greedy policy every few thousand steps
+  with the course's evaluation harness (the benchmark's too), and stop once solved: the
+  threshold met at two consecutive evaluations. Evaluation time is kept out of the
+  training time.
 - :func:`overestimation`: the Q-network's estimate max_a Q(s_t, a) along greedy
   trajectories against the discounted return that actually followed s_t.
 - :func:`run_variants`: several configs on several seeds (the ablation).
@@ -10,17 +11,16 @@
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from rlcourse.algos.dqn import Agent, DQNConfig, TrainResult, train_dqn
+from rlcourse.algos.dqn import Agent, DQNConfig, TargetFn, TrainResult, td_target, train_dqn
+from rlcourse.blocks.evaluation import EvaluationHarness, eval_mode
 from rlcourse.blocks.progress import progress
-from rlcourse.blocks.vector_evaluation import evaluate_batched
+from rlcourse.blocks.returns import reward_to_go
 
 
 @dataclass
@@ -32,7 +32,8 @@ class SolveRun:
         eval_steps: env steps at each evaluation.
         eval_returns: the greedy mean return at each evaluation.
         eval_train_s: training wall seconds (evaluations excluded) at each evaluation.
-        solved_step: env steps at the first evaluation meeting the criterion (None: never).
+        solved_step: env steps at the evaluation that completed the solve, the second of
+            two in a row that met the threshold (None: never).
         solved_s: training wall seconds up to then (None: never).
     """
 
@@ -56,40 +57,27 @@ def train_until_solved(
     every: int = 2_000,
     n_episodes: int = 20,
     stop: bool = True,
-    target_fn: Callable[..., np.ndarray] | None = None,
+    target_fn: TargetFn = td_target,
 ) -> SolveRun:
     """Train; every ``every`` steps evaluate the greedy policy on ``n_episodes`` episodes.
 
-    "Solved" is the first evaluation whose mean return is at least ``threshold`` (CartPole-v1:
-    475 over 20 episodes). With ``stop`` training ends there; otherwise it runs the full
-    ``config.total_steps``.
+    Solved means a greedy mean return of at least ``threshold`` (CartPole-v1: 475 over 20
+    episodes) at two consecutive evaluations (see
+    :class:`rlcourse.blocks.evaluation.EvaluationHarness`). With ``stop`` training ends
+    there; otherwise it runs the full ``config.total_steps``. ``target_fn`` is passed on
+    to :func:`train_dqn`.
     """
-    steps, rets, train_s = [], [], []
-    solved: dict[str, float] = {}
-    start = time.perf_counter()
-    excluded = 0.0
-
-    def callback(t: int, agent: Agent) -> bool:
-        nonlocal excluded
-        c0 = time.perf_counter()
-        elapsed = c0 - start - excluded
-        mean = float(evaluate_batched(env_id, agent.greedy_actions, n_episodes, seed=10_000 + t).mean())
-        excluded += time.perf_counter() - c0
-        steps.append(t)
-        rets.append(mean)
-        train_s.append(elapsed)
-        if not solved and mean >= threshold:
-            solved.update(step=t, s=elapsed)
-        return stop and bool(solved)
-
-    result = train_dqn(env_id, config, seed, callback, every, target_fn=target_fn)
+    harness = EvaluationHarness(env_id, threshold, n_episodes=n_episodes, stop=stop)
+    result = train_dqn(
+        env_id, config, seed, lambda t, agent: harness(t, agent.greedy_actions), every, target_fn=target_fn
+    )
     return SolveRun(
         result,
-        np.array(steps),
-        np.array(rets),
-        np.array(train_s),
-        int(solved["step"]) if solved else None,
-        solved.get("s"),
+        np.array(harness.steps),
+        np.array(harness.returns),
+        np.array(harness.train_s),
+        harness.solved_step,
+        harness.solved_s,
     )
 
 
@@ -134,24 +122,20 @@ def overestimation(
     obs, _ = envs.reset(seed=seed)
     q_max, rewards, alive = [], [], []
     running = np.ones(n_episodes, dtype=bool)
-    agent.q.eval()
-    for _ in range(2 * horizon):
-        q = agent.q_values(torch.as_tensor(obs))
-        q_max.append(q.max(dim=1).values.numpy())
-        alive.append(running.copy())
-        obs, r, terminated, truncated, _ = envs.step(q.argmax(dim=1).numpy())
-        rewards.append(np.where(running, r, 0.0))
-        running &= ~(terminated | truncated)
-        if not running.any():
-            break
-    agent.q.train()
+    with eval_mode(agent.q):
+        for _ in range(2 * horizon):
+            q = agent.q_values(torch.as_tensor(obs))
+            q_max.append(q.max(dim=1).values.numpy())
+            alive.append(running.copy())
+            obs, r, terminated, truncated, _ = envs.step(q.argmax(dim=1).numpy())
+            rewards.append(np.where(running, r, 0.0))
+            running &= ~(terminated | truncated)
+            if not running.any():
+                break
     envs.close()
     q_max, rewards, alive = np.array(q_max), np.array(rewards), np.array(alive)  # (T, n)
-    g = np.zeros_like(rewards)
-    acc = np.zeros(n_episodes)
-    for t in range(len(rewards) - 1, -1, -1):  # returns-to-go, backwards
-        acc = rewards[t] + gamma * acc
-        g[t] = acc
+    # Rewards after an episode's end are already 0, so no reset is needed inside the sum.
+    g = reward_to_go(rewards, np.zeros(rewards.shape, dtype=bool), gamma)
     scored = alive.copy()
     scored[horizon:] = False
     return float(q_max[scored].mean()), float(g[scored].mean())

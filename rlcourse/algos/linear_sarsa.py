@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
+from rlcourse.blocks.exploration import epsilon_greedy
 from rlcourse.blocks.features import TileCoder
 
 
@@ -82,14 +83,6 @@ def q_values(w: np.ndarray, idx: np.ndarray) -> np.ndarray:
         Shape ``(n_actions,)``.
     """
     return w[:, idx].sum(axis=1)
-
-
-def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> int:
-    """A greedy action for ``q``, ties broken at random; a random one with prob. epsilon."""
-    if epsilon > 0 and rng.random() < epsilon:
-        return int(rng.integers(len(q)))
-    # Breaking ties at random matters at the start, when all q are 0.
-    return int(rng.choice(np.flatnonzero(q == q.max())))
 
 
 def semi_gradient_sarsa_update(

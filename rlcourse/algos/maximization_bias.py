@@ -19,16 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from rlcourse.blocks.exploration import epsilon_greedy
+
 LEFT, RIGHT = 0, 1
-
-
-def _eps_greedy(q: np.ndarray, eps: float, rng: np.random.Generator) -> np.ndarray:
-    """Row-wise epsilon-greedy with random tie-breaking; ``q`` is ``(runs, actions)``."""
-    runs, n = q.shape
-    ties = np.where(q == q.max(axis=1, keepdims=True), rng.random(q.shape), -1.0)
-    greedy = ties.argmax(axis=1)
-    explore = rng.random(runs) < eps
-    return np.where(explore, rng.integers(n, size=runs), greedy)
 
 
 def left_fraction(
@@ -66,7 +59,7 @@ def left_fraction(
     went_left = np.zeros(n_episodes)
     for k in range(n_episodes):
         behaviour_a = q_a[0] + q_a[1] if double else q_a[0]  # Double Q acts on Q1 + Q2
-        a = _eps_greedy(behaviour_a, eps, rng)
+        a = epsilon_greedy(behaviour_a, eps, rng)  # one row per run, ties broken at random
         left = a == LEFT
         went_left[k] = left.mean()
         # Which table each run updates this episode (Double Q: a fair coin; Q-learning: 0).
@@ -84,7 +77,7 @@ def left_fraction(
 
         # Step from B (only for runs that went left): reward ~ N(-0.1, 1), then terminal.
         behaviour_b = q_b[0] + q_b[1] if double else q_b[0]
-        b = _eps_greedy(behaviour_b, eps, rng)
+        b = epsilon_greedy(behaviour_b, eps, rng)
         r = rng.normal(-0.1, 1.0, size=n_runs)
         step = np.where(left, alpha * (r - q_b[i, rows, b]), 0.0)
         q_b[i, rows, b] += step

@@ -16,7 +16,9 @@ reinforcement learning and the deadly triad"). Episodes end by ``terminated`` (t
 fell: v = 0 after it) or ``truncated`` (500 steps: the task itself goes on, so the
 target still bootstraps).
 
-A compact replay buffer lives here; lecture 03 builds DQN and its extensions properly.
+The pieces are the course's own: the replay buffer, epsilon-greedy, the linear schedule,
+the target-network copy, and DQN's target :func:`rlcourse.algos.dqn.td_target`; lecture
+03 builds DQN and its extensions properly.
 """
 
 from __future__ import annotations
@@ -28,9 +30,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from rlcourse.algos.dqn import td_target
+from rlcourse.blocks.exploration import epsilon_greedy
 from rlcourse.blocks.networks import mlp
 from rlcourse.blocks.progress import progress
 from rlcourse.blocks.replay import ReplayBuffer
+from rlcourse.blocks.schedules import linear_schedule
+from rlcourse.blocks.target_networks import hard_update, make_target
 
 
 @dataclass(frozen=True)
@@ -63,24 +69,8 @@ class OnlineQConfig:
     """Steps C between copies of the online weights into the target network (10 .. 10,000)."""
 
 
-def q_learning_target(
-    r: torch.Tensor, q_next: torch.Tensor, terminated: torch.Tensor, gamma: float
-) -> torch.Tensor:
-    """y = r + gamma (1 - terminated) max_a' q_next[a'] (the seed's DQN target).
-
-    Only ``terminated`` stops bootstrapping; a time-limit truncation does not.
-
-    Args:
-        r: rewards, shape ``(B,)``.
-        q_next: Q(s', .) from the network that bootstraps, shape ``(B, n_actions)``.
-        terminated: 1.0 where s' is terminal, shape ``(B,)``.
-        gamma: discount factor.
-
-    >>> q_learning_target(torch.tensor([1.0, 1.0]), torch.tensor([[2.0, 3.0], [2.0, 3.0]]),
-    ...                   torch.tensor([0.0, 1.0]), 0.5)
-    tensor([2.5000, 1.0000])
-    """
-    return r + gamma * (1.0 - terminated) * q_next.max(dim=1).values
+# The name lecture 02's notebook shows; the one Q-learning target of the course is DQN's.
+q_learning_target = td_target
 
 
 def q_network(obs_dim: int, n_actions: int, hidden: int) -> nn.Module:
@@ -101,22 +91,20 @@ def train_q_network(config: OnlineQConfig, seed: int) -> dict[str, np.ndarray]:
     env = gym.make("CartPole-v1")
     obs_dim, n_actions = env.observation_space.shape[0], env.action_space.n
     q = q_network(obs_dim, n_actions, config.hidden)
-    q_targ = q_network(obs_dim, n_actions, config.hidden)
-    q_targ.load_state_dict(q.state_dict())
+    q_targ = make_target(q)
     opt = torch.optim.Adam(q.parameters(), lr=config.lr, fused=True)  # fused: faster on CPU
     buffer = ReplayBuffer(config.buffer_size, (obs_dim,)) if config.replay else None
 
     max_q = np.zeros(config.total_steps)
     returns, episode_end, ret = [], [], 0.0
     s, _ = env.reset(seed=seed)
-    env.action_space.seed(seed)
+    env.action_space.seed(seed)  # the exploring actions' own generator
     for t in range(config.total_steps):
-        frac = min(1.0, t / config.epsilon_decay_steps)
-        epsilon = config.epsilon_start + frac * (config.epsilon_end - config.epsilon_start)
+        epsilon = linear_schedule(config.epsilon_start, config.epsilon_end, config.epsilon_decay_steps, t)
         with torch.no_grad():
-            q_s = q(torch.as_tensor(s, dtype=torch.float32))
+            q_s = q(torch.as_tensor(s, dtype=torch.float32)).numpy()
         max_q[t] = float(q_s.max())
-        a = int(env.action_space.sample()) if rng.random() < epsilon else int(q_s.argmax())
+        a = epsilon_greedy(q_s, epsilon, rng, env.action_space.sample)
         s_next, r, terminated, truncated, _ = env.step(a)
         ret += r
 
@@ -130,7 +118,7 @@ def train_q_network(config: OnlineQConfig, seed: int) -> dict[str, np.ndarray]:
                     ("action", torch.int64),
                     ("r", torch.float32),
                     ("next_obs", torch.float32),
-                    ("terminated", torch.float32),
+                    ("terminated", torch.bool),
                 )
             )
         else:  # learn from this transition alone: consecutive updates are correlated
@@ -139,19 +127,19 @@ def train_q_network(config: OnlineQConfig, seed: int) -> dict[str, np.ndarray]:
                 torch.tensor([a]),
                 torch.tensor([r], dtype=torch.float32),
                 torch.as_tensor(s_next, dtype=torch.float32)[None],
-                torch.tensor([float(terminated)]),
+                torch.tensor([terminated]),
             )
         bs, ba, br, bs_next, bterm = batch
         with torch.no_grad():  # semi-gradient: the target is a constant
             bootstrap = q_targ if config.target_network else q  # the crucial line
-            y = q_learning_target(br, bootstrap(bs_next), bterm, config.gamma)
+            y = td_target(br, bootstrap(bs_next).max(dim=1).values, config.gamma, bterm)
         q_sa = q(bs).gather(1, ba[:, None]).squeeze(1)
         loss = nn.functional.mse_loss(q_sa, y)
         opt.zero_grad()
         loss.backward()
         opt.step()
         if config.target_network and (t + 1) % config.target_period == 0:
-            q_targ.load_state_dict(q.state_dict())
+            hard_update(q_targ, q)
 
         s = s_next
         if terminated or truncated:

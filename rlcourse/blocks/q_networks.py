@@ -123,6 +123,9 @@ def dueling_aggregate(v: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
 class QNetwork(nn.Module):
     """Observation -> Q(s, .) (shape ``(B, A)``), or per-action atom logits ``(B, A, n_atoms)``.
 
+    :meth:`q_values` gives Q(s, .) for either head: for C51 the expectation
+    sum_i z_i p_i(s, .) over the atoms z (the ``support`` buffer).
+
     Args:
         body: observation -> features (``nn.Identity()`` for vector observations).
         n_features: the width of the body's output.
@@ -132,6 +135,12 @@ class QNetwork(nn.Module):
         noisy: every fully connected layer a :class:`NoisyLinear`.
         n_atoms: 1 for an expected-value head; > 1 for C51's distribution over atoms.
         sigma0: the noisy layers' initial noise scale.
+        v_min: the lowest atom z_0 of a distributional head.
+        v_max: the highest atom z_{N-1}; the atoms are evenly spaced in between.
+
+    >>> net = QNetwork(nn.Identity(), 4, (8,), 2, n_atoms=3, v_min=0.0, v_max=2.0)
+    >>> net(torch.zeros(5, 4)).shape, net.q_values(torch.zeros(5, 4)).shape, net.support.tolist()
+    (torch.Size([5, 2, 3]), torch.Size([5, 2]), [0.0, 1.0, 2.0])
     """
 
     def __init__(
@@ -144,9 +153,13 @@ class QNetwork(nn.Module):
         noisy: bool = False,
         n_atoms: int = 1,
         sigma0: float = 0.5,
+        v_min: float = -10.0,
+        v_max: float = 10.0,
     ) -> None:
         super().__init__()
         self.n_actions, self.n_atoms, self.dueling = n_actions, n_atoms, dueling
+        if n_atoms > 1:  # the atoms z_i = v_min + i (v_max - v_min) / (N - 1)
+            self.register_buffer("support", torch.linspace(v_min, v_max, n_atoms))
         self.body = body
         if hidden:
             torso = mlp([n_features, *hidden], activation=nn.ReLU)
@@ -169,6 +182,18 @@ class QNetwork(nn.Module):
             return a
         v = self.head_v(h).view(-1, 1, self.n_atoms) if self.n_atoms > 1 else self.head_v(h)
         return dueling_aggregate(v, a)
+
+    def q_values(self, obs: torch.Tensor) -> torch.Tensor:
+        """Q(s, .) of a batch, ``(B, A)``: the output itself, or for C51 sum_i z_i p_i(s, .)."""
+        out = self(obs)
+        if self.n_atoms > 1:
+            return (out.softmax(dim=-1) * self.support).sum(dim=-1)
+        return out
+
+    @property
+    def noisy(self) -> bool:
+        """Whether the network has noisy layers (then its noise is the exploration)."""
+        return bool(self.noisy_layers)
 
     def reset_noise(self) -> None:
         """Redraw the noise of every noisy layer (a no-op without them)."""

@@ -17,16 +17,6 @@ from rlcourse.course.exercise import Case, Exercise
 _A = np.array
 
 
-def td_target_from_flags(r: Any, q_next_max: Any, gamma: float, terminated: Any, truncated: Any) -> Any:
-    """The reference for the exercise: :func:`rlcourse.algos.dqn.td_target` given both flags.
-
-    ``truncated`` is deliberately unused: a truncated transition bootstraps like any
-    non-terminal one. The exercise passes it so that the student has to decide that.
-    """
-    del truncated
-    return td_target(r, q_next_max, gamma, terminated)
-
-
 def _td_cases(rng: np.random.Generator) -> list[Case]:
     cases = []
     for _ in range(6):
@@ -52,7 +42,7 @@ def _td_cases(rng: np.random.Generator) -> list[Case]:
 TD_TARGET = Exercise(
     id="l03.td_target",
     points=2,
-    reference=td_target_from_flags,
+    reference=td_target,  # it takes truncated, and deliberately ignores it
     cases=(
         Case(
             "no episode end: bootstrap",
