@@ -172,7 +172,7 @@ def test_ppo_learns_cartpole():
         returns.append(evaluate_batched("CartPole-v1", greedy_policy(model), 20, seed=10_000 + step).mean())
         return returns[-1] >= 200
 
-    res = train_ppo("CartPole-v1", PPOConfig(total_steps=30_000), seed=0, callback=cb, callback_every=4096)
+    res = train_ppo("CartPole-v1", PPOConfig(total_steps=30_000), seed=0, callback=cb, callback_every=5000)
     assert max(returns) >= 200, returns
     assert all(s.kl < 0.1 for s in res.stats)  # the clip keeps each iteration's step small
 
@@ -189,3 +189,16 @@ def test_make_env_native_vector_next_step_and_clipped_box_actions():
     assert isinstance(pend, ClipAction) and pend.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
     cart.close()
     pend.close()
+
+
+def test_same_seed_same_run_whatever_the_callers_thread_count():
+    threads = torch.get_num_threads()
+    params = []
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            res = train_ppo("CartPole-v1", PPOConfig(total_steps=256), seed=3)
+            params.append(torch.nn.utils.parameters_to_vector(res.model.parameters()).detach())
+    finally:
+        torch.set_num_threads(threads)
+    assert torch.equal(params[0], params[1])

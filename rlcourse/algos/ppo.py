@@ -497,22 +497,24 @@ def train_ppo(
     Returns:
         The :class:`PPOResult`.
     """
-    seed_everything(seed)
-    generator = torch.Generator().manual_seed(seed)
-    env = make_env(env_id, cfg.n_envs, seed)
-    model = PPOActorCritic(
-        env.single_observation_space.shape[0], env.single_action_space, cfg.hidden, cfg.normalize_obs,
-        cfg.log_std_init,
-    )  # fmt: skip
-    collector = RolloutCollector(env, policy_fn(model), model.value)
-    # eps 1e-5: Huang et al. 2022, detail 3; foreach: one fused kernel per step for the small tensors
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, eps=1e-5, foreach=True)
-    n_iters = -(-cfg.total_steps // cfg.batch_size)
-    returns, ends, stats, steps, next_callback = [], [], [], 0, callback_every
-    beta = cfg.beta_init if cfg.penalty == "kl" else 0.0
-    start = time.perf_counter()
-    try:
-        with one_torch_thread():
+    # One thread from the start: the orthogonal initialisation's QR, too, gives other digits
+    # with another thread count, and the same seed must give the same run whatever the caller set.
+    with one_torch_thread():
+        seed_everything(seed)
+        generator = torch.Generator().manual_seed(seed)
+        env = make_env(env_id, cfg.n_envs, seed)
+        model = PPOActorCritic(
+            env.single_observation_space.shape[0], env.single_action_space, cfg.hidden, cfg.normalize_obs,
+            cfg.log_std_init,
+        )  # fmt: skip
+        collector = RolloutCollector(env, policy_fn(model), model.value)
+        # eps 1e-5: Huang et al. 2022, detail 3; foreach: one fused kernel per step for the small tensors
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, eps=1e-5, foreach=True)
+        n_iters = -(-cfg.total_steps // cfg.batch_size)
+        returns, ends, stats, steps, next_callback = [], [], [], 0, callback_every
+        beta = cfg.beta_init if cfg.penalty == "kl" else 0.0
+        start = time.perf_counter()
+        try:
             for i in progress(range(n_iters), desc=f"PPO seed {seed}", disable=not show_progress):
                 if cfg.anneal_lr:
                     opt.param_groups[0]["lr"] = cfg.lr * (1.0 - i / n_iters)
@@ -538,7 +540,7 @@ def train_ppo(
                     next_callback += callback_every
                     if callback(steps, model):
                         break
-    finally:
-        env.close()
-    seconds = time.perf_counter() - start
+        finally:
+            env.close()
+        seconds = time.perf_counter() - start
     return PPOResult(model, np.asarray(returns), np.asarray(ends), stats, steps, seconds)

@@ -269,18 +269,20 @@ def train_trpo(
     Returns:
         The :class:`TRPOResult`.
     """
-    seed_everything(seed)
-    generator = torch.Generator().manual_seed(seed)
-    env = make_env(env_id, cfg.n_envs, seed)
-    model = ActorCritic(env.single_observation_space.shape[0], env.single_action_space, cfg.hidden)
-    collector = RolloutCollector(env, policy_fn(model), model.value)
-    v_params = [*model.v_body.parameters(), *model.v_head.parameters()]
-    v_opt = torch.optim.Adam(v_params, lr=cfg.vf_lr, foreach=True)
-    n_iters = -(-cfg.total_steps // cfg.batch_size)
-    returns, ends, stats, steps, next_callback = [], [], [], 0, callback_every
-    start = time.perf_counter()
-    try:
-        with one_torch_thread():
+    # One thread from the start: the orthogonal initialisation's QR, too, gives other digits
+    # with another thread count, and the same seed must give the same run whatever the caller set.
+    with one_torch_thread():
+        seed_everything(seed)
+        generator = torch.Generator().manual_seed(seed)
+        env = make_env(env_id, cfg.n_envs, seed)
+        model = ActorCritic(env.single_observation_space.shape[0], env.single_action_space, cfg.hidden)
+        collector = RolloutCollector(env, policy_fn(model), model.value)
+        v_params = [*model.v_body.parameters(), *model.v_head.parameters()]
+        v_opt = torch.optim.Adam(v_params, lr=cfg.vf_lr, foreach=True)
+        n_iters = -(-cfg.total_steps // cfg.batch_size)
+        returns, ends, stats, steps, next_callback = [], [], [], 0, callback_every
+        start = time.perf_counter()
+        try:
             for _ in progress(range(n_iters), desc=f"TRPO seed {seed}", disable=not show_progress):
                 roll = collector.collect(cfg.n_steps)
                 adv = gae(roll.rew, roll.v, roll.v_next, roll.terminated, roll.truncated, cfg.gamma, cfg.lam)
@@ -297,7 +299,7 @@ def train_trpo(
                     next_callback += callback_every
                     if callback(steps, model):
                         break
-    finally:
-        env.close()
-    seconds = time.perf_counter() - start
+        finally:
+            env.close()
+        seconds = time.perf_counter() - start
     return TRPOResult(model, np.asarray(returns), np.asarray(ends), stats, steps, seconds)
