@@ -172,6 +172,97 @@ sb3_sac = _sb3_continuous("SAC", SB3_SAC_PENDULUM)
 sb3_td3 = _sb3_continuous("TD3", SB3_TD3_PENDULUM)
 
 
+# rl-baselines3-zoo, hyperparams/ppo.yml, CartPole-v1 (lin_ schedules: decay to 0 over the budget)
+SB3_PPO_CARTPOLE = dict(
+    n_envs=8,
+    n_steps=32,
+    batch_size=256,
+    gae_lambda=0.8,
+    gamma=0.98,
+    n_epochs=20,
+    ent_coef=0.0,
+    learning_rate="lin_0.001",
+    clip_range="lin_0.2",
+)
+
+# rl-baselines3-zoo, hyperparams/ppo.yml, InvertedPendulum-v3 (the zoo's MuJoCo entry; v5 is the same task)
+SB3_PPO_INVERTED_PENDULUM = dict(
+    normalize=True,
+    n_envs=1,
+    batch_size=64,
+    n_steps=32,
+    gamma=0.999,
+    learning_rate=0.000222425,
+    ent_coef=1.37976e-07,
+    clip_range=0.4,
+    n_epochs=5,
+    gae_lambda=0.9,
+    max_grad_norm=0.3,
+    vf_coef=0.19816,
+)
+
+
+def ours_ppo(env_id: str, steps: int, seed: int, callback: Callback, every: int) -> None:
+    from rlcourse.algos.ppo import PPOConfig, greedy_policy, train_ppo
+
+    if env_id.startswith("CartPole"):
+        config = PPOConfig(total_steps=steps)
+    else:
+        config = PPOConfig.inverted_pendulum(total_steps=steps)
+    train_ppo(
+        env_id,
+        config,
+        seed,
+        callback=lambda step, model: callback(step, greedy_policy(model)),
+        callback_every=every,
+    )
+
+
+def sb3_ppo(env_id: str, steps: int, seed: int, callback: Callback, every: int) -> None:
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    torch.set_num_threads(1)  # as ours: small networks, and no thread oversubscription on a shared CPU
+    settings = dict(SB3_PPO_CARTPOLE if env_id.startswith("CartPole") else SB3_PPO_INVERTED_PENDULUM)
+    env = make_vec_env(env_id, n_envs=settings.pop("n_envs"), seed=seed)
+    norm = env = VecNormalize(env) if settings.pop("normalize", False) else env
+
+    def schedule(value: Any) -> Any:  # the zoo's "lin_x": x times the remaining fraction of training
+        if isinstance(value, str) and value.startswith("lin_"):
+            start = float(value[4:])
+            return lambda remaining: remaining * start
+        return value
+
+    settings = {k: schedule(v) for k, v in settings.items()}
+    model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **settings)
+
+    def act(obs: np.ndarray) -> np.ndarray:  # greedy actions; VecNormalize's statistics as they are
+        if isinstance(norm, VecNormalize):
+            obs = norm.normalize_obs(obs)
+        return model.predict(obs, deterministic=True)[0]
+
+    class Every(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.next = every
+
+        def _on_step(self) -> bool:  # n_envs steps per call: evaluate when a multiple of every is crossed
+            if self.num_timesteps >= self.next:
+                self.next += every
+                if isinstance(norm, VecNormalize):
+                    norm.training = False  # frozen for the evaluation
+                    stop = callback(self.num_timesteps, act)
+                    norm.training = True
+                    return not stop
+                return not callback(self.num_timesteps, act)
+            return True
+
+    model.learn(total_timesteps=steps, callback=Every())
+
+
 PAIRS: dict[str, Pair] = {
     "dqn": Pair(
         name="dqn",
@@ -205,5 +296,27 @@ PAIRS: dict[str, Pair] = {
         ours=ours_td3,
         peer=sb3_td3,
         peer_settings=SB3_TD3_PENDULUM,
+    ),
+    "ppo": Pair(
+        name="ppo",
+        env_id="CartPole-v1",
+        steps=100_000,
+        solve_return=475.0,
+        eval_episodes=20,
+        eval_every=5000,
+        ours=ours_ppo,
+        peer=sb3_ppo,
+        peer_settings=SB3_PPO_CARTPOLE,
+    ),
+    "ppo_pendulum": Pair(
+        name="ppo_pendulum",
+        env_id="InvertedPendulum-v5",
+        steps=200_000,
+        solve_return=900.0,
+        eval_episodes=10,
+        eval_every=5000,
+        ours=ours_ppo,
+        peer=sb3_ppo,
+        peer_settings=SB3_PPO_INVERTED_PENDULUM,
     ),
 }
