@@ -413,3 +413,40 @@ def test_the_student_build_has_no_reference_nor_the_helpers_it_wraps(tmp_path):
     done = subprocess.run([sys.executable, "-I", "-c", probe, str(root)], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["NotAvailableWhileGrading"] * 3 + ["0"]
+
+
+def test_the_tools_an_exercise_notebook_hands_out_stay_in_the_build():
+    """Lecture 06's notebook gives students ``flat_grad``, which its reference also calls:
+    it stays; the lecture's thin wrapper around the package's conjugate gradient does not."""
+    from rlcourse.course.exercises import lecture_exercises
+    from rlcourse.course.grading import student_build
+    from rlcourse.course.grading.grader import _exercise_notebooks
+
+    exercises = lecture_exercises("06")
+    given = student_build.given_names(_exercise_notebooks("06"))
+    assert ("rlcourse.algos.trust_region", "flat_grad") in given
+    stripped = student_build.stripped_functions(exercises, given)
+    assert ("rlcourse.algos.trust_region", "flat_grad") not in stripped
+    assert ("rlcourse.algos.trust_region", "flat_grad") in student_build.stripped_functions(exercises)
+    assert ("rlcourse.algos.trust_region", "conjugate_gradient") in stripped
+
+
+def test_a_reference_the_build_must_keep_is_watched(tmp_path):
+    """Lecture 07's actor-loss runner samples from an actor that calls the log-prob
+    exercise's reference, so the build keeps that one, and its calls are watched."""
+    import nbformat
+
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_code_cell("from rlcourse.blocks.policies import squashed_gaussian_log_prob")]
+    (tmp_path / "subs").mkdir()
+    nbformat.write(nb, tmp_path / "subs" / "keeps.ipynb")
+    (tmp_path / "out.secret").write_bytes(SECRET)
+    config = GradingConfig(
+        lecture="07", out=tmp_path / "out", limits=LIMITS, secret_file=tmp_path / "out.secret"
+    )
+    run = grade([tmp_path / "subs"], config, log=lambda *_: None)
+    scores = {ex["id"]: ex["score"] for ex in run.records["keeps"]["exercises"]}
+    assert scores["l07.squashed_gaussian_log_prob"] == 0
+    feedback = (tmp_path / "out" / "feedback" / "keeps.md").read_text()
+    assert "`squashed_gaussian_log_prob` is, or calls, the course's reference implementation" in feedback
+    assert "[NOT COUNTED]" in feedback

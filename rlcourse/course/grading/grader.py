@@ -242,6 +242,11 @@ class RunContext:
     secret: bytes = b""
     sandbox: Sandbox = field(default_factory=Sandbox)
     build: str = ""
+    watched: frozenset[tuple[str, str]] = frozenset()
+
+
+def _key(exercise: Exercise) -> tuple[str, str]:
+    return exercise.reference.__module__, exercise.reference.__qualname__
 
 
 def grade_submission(
@@ -259,7 +264,11 @@ def grade_submission(
     except NotebookProblem as problem:
         cells, notes = None, notes + [str(problem)]
     progress = [
-        _Progress(e, e.grading_cases(config.seed, config.n_hidden, context.secret, sub.student))
+        _Progress(
+            e,
+            e.grading_cases(config.seed, config.n_hidden, context.secret, sub.student),
+            watch=[e.reference.__module__, e.reference.__qualname__] if _key(e) in context.watched else None,
+        )
         for e in exercises
     ]
     try:
@@ -296,6 +305,7 @@ class _Progress:
     fatal: int = 0  # calls that timed out or ended the process
     used_reference: bool = False
     missing: ExerciseResult | None = None
+    watch: list[str] | None = None  # a reference the student build keeps: its calls are watched
 
     def run(self, session: Session, config: GradingConfig, hidden: bool) -> None:
         """Run the public (or the hidden) cases."""
@@ -311,8 +321,9 @@ class _Progress:
                 self.outcomes[k] = CaseResult(case, "not run", reason)
                 continue
             expected = exercise.expected(case)
-            event = session.call(exercise.function, runner, k, encode(case.inputs))
+            event = session.call(exercise.function, runner, k, encode(case.inputs), self.watch)
             status = event["status"]
+            self.used_reference |= event.get("reference_used") is True
             if status == "missing":
                 self.missing = _missing(exercise, self.cases, session)
             elif status == "ok":
@@ -341,7 +352,9 @@ class _Progress:
             f"(`{self.exercise.reference.__module__}.{self.exercise.reference.__name__}`) or a helper of it, "
             "which is not available while grading: write the function yourself."
         )
-        return ExerciseResult(self.exercise, outcomes, note)
+        return ExerciseResult(
+            self.exercise, tuple(CaseResult(c.case, "not counted", note) for c in outcomes), note
+        )
 
 
 def _missing(exercise: Exercise, cases: list, session: Session) -> ExerciseResult:
@@ -582,8 +595,10 @@ def grade(submissions: Iterable[Path | str], config: GradingConfig, log: Any = p
         )
 
     with tempfile.TemporaryDirectory(prefix="rlcourse-student-build-") as tmp:
-        build = student_build.build(Path(tmp), exercises)
-        context = RunContext(secret, sandbox, str(build))
+        build = student_build.build(Path(tmp), exercises, _exercise_notebooks(config.lecture))
+        context = RunContext(
+            secret, sandbox, str(build), frozenset(student_build.watched_references(exercises))
+        )
         with ThreadPoolExecutor(max_workers=max(1, config.jobs)) as pool:
             list(pool.map(work, todo))
     if run.stopped:  # grades.csv as it was before the failed write still matches finished results
@@ -592,6 +607,17 @@ def grade(submissions: Iterable[Path | str], config: GradingConfig, log: Any = p
         except OSError:
             pass
     return run
+
+
+def _exercise_notebooks(lecture: str) -> list[Path]:
+    """The lecture's notebooks as handed out (``exercises/``, else ``solutions/``), whose
+    imports from the package are the tools the student build keeps."""
+    root = Path(rlcourse.__file__).resolve().parents[1]
+    for folder in ("exercises", "solutions"):
+        found = sorted((root / folder).glob(f"{lecture}_*.ipynb"))
+        if found:
+            return found
+    return []
 
 
 def _write_failure(out: Path, exc: OSError) -> str:

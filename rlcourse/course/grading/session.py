@@ -303,7 +303,9 @@ class Session:
         if text not in self.notes:
             self.notes.append(text)
 
-    def call(self, function: str, runner: list[str] | None, case: int, inputs: Any) -> dict[str, Any]:
+    def call(
+        self, function: str, runner: list[str] | None, case: int, inputs: Any, watch: list[str] | None = None
+    ) -> dict[str, Any]:
         """Call the submission's ``function`` on case ``case``; returns a validated result
         event (``status`` one of ``ok``, ``error``, ``missing``, ``timeout``) or
         ``{"status": "died", "error": reason}``."""
@@ -318,6 +320,7 @@ class Session:
         request = {
             "function": function,
             "runner": runner,
+            "watch": watch,
             "case": case,
             "inputs": inputs,
             "timeout": self.limits.call_s,
@@ -334,6 +337,7 @@ class Session:
                 or status not in RESULT_STATUSES
                 or not isinstance(error, str)
                 or (status == "ok" and "value" not in event)
+                or not isinstance(event.get("reference_used", False), bool)
             ):
                 raise self._forged(f"an unexpected event while case {case + 1} ran")
             return event | {"error": error[:4000]}

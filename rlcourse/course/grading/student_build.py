@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ast
 import compileall
+import importlib
 import inspect
 import os
 import shutil
@@ -26,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import rlcourse
-from rlcourse.course.exercise import Exercise
+from rlcourse.course.exercise import Exercise, call_with_inputs
 
 PACKAGE = Path(rlcourse.__file__).resolve().parent
 MACHINERY = ("rlcourse.course.",)  # the grading machinery itself is never stripped
@@ -64,20 +65,83 @@ def _names(code: types.CodeType) -> set[str]:
     return names
 
 
-def stripped_functions(exercises: Iterable[Exercise]) -> set[tuple[str, str]]:
+def given_names(notebooks: Iterable[Path]) -> set[tuple[str, str]]:
+    """``(module, qualname)`` of what the exercise notebooks import from the package: the
+    tools a student is handed (``flat_grad`` in lecture 06), which the build keeps, and of
+    the methods of the classes among them."""
+    import json
+
+    given: set[tuple[str, str]] = set()
+    for path in notebooks:
+        cells = json.loads(Path(path).read_text(encoding="utf-8")).get("cells", [])
+        for cell in cells:
+            if cell.get("cell_type") != "code":
+                continue
+            source = cell.get("source", "")
+            try:
+                tree = ast.parse("".join(source) if isinstance(source, list) else source)
+            except SyntaxError:
+                continue
+            for node in ast.walk(tree):
+                if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("rlcourse."):
+                    try:
+                        module = importlib.import_module(node.module)
+                    except ImportError:
+                        continue
+                    for alias in node.names:
+                        obj = getattr(module, alias.name, None)
+                        if inspect.isfunction(obj) or inspect.isclass(obj):
+                            given.add((obj.__module__, obj.__qualname__))
+                        if inspect.isclass(obj):
+                            given |= {(obj.__module__, f"{obj.__qualname__}.{k}") for k in vars(obj)}
+    return given
+
+
+def needed_by_runners(exercises: Iterable[Exercise]) -> set[tuple[str, str]]:
+    """``(module, qualname)`` of what the exercises' own ``run`` functions may call in the
+    worker: the functions they name, and every method of the package classes they use
+    (lecture 07's actor-loss runner builds an actor whose sample calls another exercise's
+    reference). The build keeps these, or the runner could not work."""
+    found: set[tuple[str, str]] = set()
+    todo: list[Any] = [e.run for e in exercises if e.run is not call_with_inputs]
+    while todo:
+        fn = inspect.unwrap(todo.pop())
+        if not inspect.isfunction(fn) or not _in_package(fn):
+            continue
+        key = (fn.__module__, fn.__qualname__)
+        if key in found:
+            continue
+        found.add(key)
+        for name in _names(fn.__code__):
+            obj = fn.__globals__.get(name)
+            if inspect.isfunction(obj):
+                todo.append(obj)
+            elif inspect.isclass(obj) and _in_package(obj):
+                for klass in obj.__mro__:
+                    if _in_package(klass):
+                        todo += [v for v in vars(klass).values() if inspect.isfunction(v)]
+    return found
+
+
+def stripped_functions(
+    exercises: Iterable[Exercise], given: set[tuple[str, str]] = frozenset()
+) -> set[tuple[str, str]]:
     """``(module, qualname)`` of every function the build removes: the references and
-    the package's functions and methods they call, transitively."""
+    the package's functions and methods they call, transitively, except the ``given``
+    tools (a reference itself is never given)."""
     found: set[tuple[str, str]] = set()
     todo: list[Any] = []
+    roots: set[tuple[str, str]] = set()
     for exercise in exercises:
         ref = exercise.reference
         todo += [v for v in vars(ref).values() if inspect.isfunction(v)] if inspect.isclass(ref) else [ref]
+    roots = {(f.__module__, f.__qualname__) for f in todo}
     while todo:
         fn = inspect.unwrap(todo.pop())
         if not inspect.isfunction(fn) or not _strippable(fn):
             continue
         key = (fn.__module__, fn.__qualname__)
-        if key in found:
+        if key in found or (key in given and key not in roots):
             continue
         found.add(key)
         names = _names(fn.__code__)
@@ -161,12 +225,24 @@ def _exercise_module(tree: ast.Module) -> ast.Module:
     return tree
 
 
-def build(dest: Path, exercises: Iterable[Exercise]) -> Path:
+def watched_references(exercises: Iterable[Exercise]) -> set[tuple[str, str]]:
+    """The references the build must keep (an exercise's runner needs them): for those
+    exercises the worker falls back to watching calls of the reference, as a monitor in
+    the submission's own process (which a determined submission can switch off)."""
+    exercises = list(exercises)
+    refs = {(e.reference.__module__, e.reference.__qualname__) for e in exercises}
+    return refs & needed_by_runners(exercises)
+
+
+def build(dest: Path, exercises: Iterable[Exercise], notebooks: Iterable[Path] = ()) -> Path:
     """Write the student build of the package under ``dest``; returns the folder to put
     first on ``sys.path``. Readable by every user (the sandbox's user is not the grader's).
+
+    ``notebooks``: the exercise notebooks of the lecture; what they import from the
+    package is kept.
     """
     exercises = list(exercises)
-    strip = stripped_functions(exercises)
+    strip = stripped_functions(exercises, given_names(notebooks)) - needed_by_runners(exercises)
     by_module: dict[str, set[str]] = {}
     for module, qualname in strip:
         by_module.setdefault(module, set()).add(qualname)

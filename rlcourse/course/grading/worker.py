@@ -175,20 +175,31 @@ class Worker:
         if request.get("runner"):  # an exercise's own way of calling, from the student build
             module, name = request["runner"]
             run = getattr(importlib.import_module(module), name)
+        watched, hits = _watched_codes(request.get("watch")), []
+
+        def watch(frame: Any, event: str, arg: Any) -> None:
+            if event == "call" and frame.f_code in watched:
+                hits.append(True)
+
         random.seed(0)
         _seed_libraries()
         signal.signal(signal.SIGALRM, _on_alarm)
         signal.setitimer(signal.ITIMER_REAL, float(request["timeout"]))
+        if watched:  # a reference the build keeps (see student_build.watched_references)
+            sys.setprofile(watch)
         try:
             try:
                 value = run(fn, inputs)
             finally:
+                sys.setprofile(None)
                 signal.setitimer(signal.ITIMER_REAL, 0)
         except CallTimeout:
             self.send(event="result", case=case, status="timeout")
             return
         except BaseException as exc:  # the submission's error
-            self.send(event="result", case=case, status="error", error=_error_text(exc))
+            self.send(
+                event="result", case=case, status="error", error=_error_text(exc), reference_used=bool(hits)
+            )
             return
         try:
             encoded = encode(value)
@@ -197,7 +208,19 @@ class Worker:
                 event="result", case=case, status="error", error=f"the returned value cannot be graded: {exc}"
             )
             return
-        self.send(event="result", case=case, status="ok", value=encoded)
+        self.send(event="result", case=case, status="ok", value=encoded, reference_used=bool(hits))
+
+
+def _watched_codes(watch: list[str] | None) -> set[Any]:
+    """The code objects of the function (or the methods of the class) ``[module, qualname]``."""
+    if not watch:
+        return set()
+    obj: Any = importlib.import_module(watch[0])
+    for part in watch[1].split("."):
+        obj = getattr(obj, part)
+    if hasattr(obj, "__code__"):
+        return {obj.__code__}
+    return {v.__code__ for v in vars(obj).values() if hasattr(v, "__code__")}
 
 
 def _seed_libraries() -> None:
