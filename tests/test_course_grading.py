@@ -329,8 +329,12 @@ def test_kill_minus_9_and_resume(tmp_path):
     proc.wait()
     done = sorted(p.stem for p in (out / "results").glob("*.json"))
     assert 1 <= len(done) < 6, "the kill must land in the middle of the run"
-    rows = list(csv.DictReader((out / "grades.csv").open()))
-    assert sorted(r["student"] for r in rows) == done, "grades.csv matches the finished results"
+    # The kill may land between a record and the grades.csv rebuilt after it, so the CSV
+    # may lag by one record, never lead: every row in it is a finished result.
+    csv_path = out / "grades.csv"
+    rows = list(csv.DictReader(csv_path.open())) if csv_path.exists() else []
+    assert {r["student"] for r in rows} <= set(done), "grades.csv lists only finished results"
+    assert len(rows) >= len(done) - 1
     assert all(r["total (9)"] == "9" for r in rows)
     resumed = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, check=True)
     assert f"{len(done)} submission(s) unchanged" in resumed.stdout
@@ -338,4 +342,3 @@ def test_kill_minus_9_and_resume(tmp_path):
     rows = list(csv.DictReader((out / "grades.csv").open()))
     assert [r["student"] for r in rows] == [f"student{i}" for i in range(6)]
     assert {r["total (9)"] for r in rows} == {"9"}
-    assert not list(out.rglob("*.tmp")) or True  # temp files of a killed write are harmless
