@@ -6,11 +6,10 @@ import gymnasium as gym
 import torch
 from torch.nn.utils import parameters_to_vector
 
-from rlcourse.algos.ppo import greedy_policy
 from rlcourse.algos.trpo import TRPOConfig, policy_parameters, train_trpo, trpo_step
 from rlcourse.algos.trust_region import mean_kl, surrogate
 from rlcourse.blocks.evaluation import evaluate_batched
-from rlcourse.blocks.policies import ActorCritic
+from rlcourse.blocks.policies import ActorCritic, greedy_policy
 
 
 def _setup(seed: int = 0, B: int = 256):

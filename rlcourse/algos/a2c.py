@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from rlcourse.blocks.policies import ActorCritic
+from rlcourse.blocks.policies import ActorCritic, greedy_policy, policy_fn
 from rlcourse.blocks.progress import progress
 from rlcourse.blocks.returns import gae
 from rlcourse.blocks.rollout import Rollout, RolloutCollector, make_vector_env
@@ -206,27 +206,6 @@ class A2CResult:
     def greedy_policy(self) -> Callable[[np.ndarray], np.ndarray]:
         """a = argmax_a pi(a|s) for a batch of observations (Discrete actions)."""
         return greedy_policy(self.model)
-
-
-def policy_fn(model: ActorCritic) -> Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
-    """obs -> (a ~ pi(.|s), log pi(a|s)), the rollout collector's policy call."""
-
-    def act(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        pi = model.dist(obs)
-        a = pi.sample()
-        return a, pi.log_prob(a)
-
-    return act
-
-
-def greedy_policy(model: ActorCritic) -> Callable[[np.ndarray], np.ndarray]:
-    """The deterministic policy argmax_a pi(a|s) of a Discrete-action actor-critic, batched."""
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return model.dist(obs).probs.argmax(-1).numpy()
-
-    return act
 
 
 def train_a2c(

@@ -32,8 +32,8 @@ import numpy as np
 import torch
 import torch.multiprocessing as mp
 
-from rlcourse.algos.a2c import a2c_loss, policy_fn
-from rlcourse.blocks.policies import ActorCritic
+from rlcourse.algos.a2c import a2c_loss
+from rlcourse.blocks.policies import ActorCritic, policy_fn
 from rlcourse.blocks.returns import bootstrapped_returns
 from rlcourse.blocks.rollout import RolloutCollector, make_vector_env
 from rlcourse.blocks.seeding import seed_everything

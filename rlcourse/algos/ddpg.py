@@ -34,7 +34,7 @@ from torch import nn
 from rlcourse.blocks.evaluation import eval_mode
 from rlcourse.blocks.policies import DeterministicActor, QCritic
 from rlcourse.blocks.replay import ReplayBuffer
-from rlcourse.blocks.seeding import seed_everything
+from rlcourse.blocks.seeding import one_torch_thread, seed_everything
 from rlcourse.blocks.target_networks import make_target, polyak_update
 from rlcourse.envs.make import make_env
 
@@ -49,7 +49,6 @@ __all__ = [
     "deterministic_policy_loss",
     "frozen",
     "make_adam",
-    "one_torch_thread",
     "optimizer_step",
     "train_ddpg",
     "train_off_policy",
@@ -225,13 +224,16 @@ class DDPGLearner:
         config: the hyperparameters.
     """
 
+    critic: type[nn.Module] = QCritic
+    """The critic's class (TD3 swaps in the twin critics)."""
+
     def __init__(
         self, obs_dim: int, act_dim: int, low: np.ndarray, high: np.ndarray, config: DDPGConfig
     ) -> None:
         self.config = config
         self.low, self.high = low.astype(np.float32), high.astype(np.float32)
         self.mu = DeterministicActor(obs_dim, act_dim, low, high, config.hidden)
-        self.q = QCritic(obs_dim, act_dim, config.hidden)
+        self.q = self.critic(obs_dim, act_dim, config.hidden)
         self.mu_targ, self.q_targ = make_target(self.mu), make_target(self.q)
         self.mu_opt, self.q_opt = (
             make_adam(self.mu.parameters(), config.actor_lr),
@@ -380,15 +382,3 @@ def train_ddpg(
         return DDPGLearner(obs_dim, act_dim, low, high, config)
 
     return train_off_policy(env_id, make, config, seed, callback, callback_every)
-
-
-@contextlib.contextmanager
-def one_torch_thread() -> Iterator[None]:
-    """Run torch on one thread inside the block: for small networks, starting threads costs
-    more than it saves."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)

@@ -36,6 +36,7 @@ from rlcourse.blocks.networks import mlp
 from rlcourse.blocks.progress import progress
 from rlcourse.blocks.replay import ReplayBuffer
 from rlcourse.blocks.schedules import linear_schedule
+from rlcourse.blocks.seeding import one_torch_thread
 from rlcourse.blocks.target_networks import hard_update, make_target
 
 
@@ -166,11 +167,7 @@ def soft_divergence_experiment(
     }
     runs = [(name, seed) for name in variants for seed in seeds]
     results: dict[str, list[dict[str, np.ndarray]]] = {name: [] for name in variants}
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # tiny networks: threads cost more than they save
-    try:
+    with one_torch_thread():  # tiny networks: threads cost more than they save
         for name, seed in progress(runs, desc="CartPole runs"):
             results[name].append(train_q_network(variants[name], seed))
-    finally:
-        torch.set_num_threads(threads)
     return results

@@ -24,9 +24,8 @@ named config field, with its source.
 
 from __future__ import annotations
 
-import contextlib
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -37,11 +36,11 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.wrappers.vector import ClipAction
 from torch.distributions import Categorical, Distribution, Independent, Normal
 
-from rlcourse.blocks.policies import ActorCritic
+from rlcourse.blocks.policies import ActorCritic, greedy_policy, policy_fn  # noqa: F401 (greedy_policy: re-exported for lecture 06)
 from rlcourse.blocks.progress import progress
 from rlcourse.blocks.returns import gae
 from rlcourse.blocks.rollout import RolloutCollector, make_vector_env
-from rlcourse.blocks.seeding import seed_everything
+from rlcourse.blocks.seeding import one_torch_thread, seed_everything
 
 
 @dataclass(frozen=True)
@@ -420,41 +419,6 @@ class PPOResult:
     stats: list[PPOStats]
     steps: int
     seconds: float
-
-
-def policy_fn(model: ActorCritic) -> Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
-    """obs -> (a ~ pi(.|s), log pi(a|s)), the rollout collector's policy call."""
-
-    def act(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        pi = model.dist(obs)
-        a = pi.sample()
-        return a, pi.log_prob(a)
-
-    return act
-
-
-def greedy_policy(model: ActorCritic) -> Callable[[np.ndarray], np.ndarray]:
-    """The deterministic policy of an actor-critic, batched: argmax_a pi(a|s), or the Gaussian's mean."""
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            pi = model.dist(obs)
-            if isinstance(pi, Categorical):
-                return pi.probs.argmax(-1).numpy()
-            return pi.base_dist.loc.numpy()  # the env (or its ClipAction) clips to the box
-
-    return act
-
-
-@contextlib.contextmanager
-def one_torch_thread() -> Iterator[None]:
-    """Small networks: a second thread costs more in synchronisation than it saves."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
 
 
 def make_env(env_id: str, n_envs: int, seed: int) -> gym.vector.VectorEnv:

@@ -27,16 +27,15 @@ from rlcourse.algos.ddpg import (
     PENDULUM_LOOP,
     Batch,
     DDPGConfig,
+    DDPGLearner,
     TrainResult,
     deterministic_policy_loss,
     frozen,
-    make_adam,
     optimizer_step,
     train_off_policy,
 )
-from rlcourse.blocks.evaluation import eval_mode
-from rlcourse.blocks.policies import DeterministicActor, TwinQCritic
-from rlcourse.blocks.target_networks import make_target, polyak_update
+from rlcourse.blocks.policies import TwinQCritic
+from rlcourse.blocks.target_networks import polyak_update
 
 __all__ = ["TD3Config", "TD3Learner", "TargetFn", "td3_target", "train_td3"]
 
@@ -111,8 +110,11 @@ TargetFn = Callable[..., torch.Tensor]
 """The signature of :func:`td3_target` (the capstone passes the student's own)."""
 
 
-class TD3Learner:
+class TD3Learner(DDPGLearner):
     """TD3's actor, twin critics, their target copies and optimisers.
+
+    TD3 acts like DDPG (the greedy actor plus Gaussian exploration noise) and changes only
+    the critic (twin Q-networks) and the update below.
 
     Args:
         obs_dim, act_dim: the observation and action widths.
@@ -120,6 +122,8 @@ class TD3Learner:
         config: the hyperparameters.
         target_fn: the critic's target (:func:`td3_target` or a student's).
     """
+
+    critic = TwinQCritic
 
     def __init__(
         self,
@@ -130,28 +134,11 @@ class TD3Learner:
         config: TD3Config,
         target_fn: TargetFn = td3_target,
     ) -> None:
-        self.config, self.target_fn = config, target_fn
-        self.low, self.high = low.astype(np.float32), high.astype(np.float32)
+        super().__init__(obs_dim, act_dim, low, high, config)
+        self.target_fn = target_fn
         self.low_t, self.high_t = torch.as_tensor(self.low), torch.as_tensor(self.high)
         self.half_range = (self.high_t - self.low_t) / 2  # the noises are fractions of it
-        self.mu = DeterministicActor(obs_dim, act_dim, low, high, config.hidden)
-        self.q = TwinQCritic(obs_dim, act_dim, config.hidden)
-        self.mu_targ, self.q_targ = make_target(self.mu), make_target(self.q)
-        self.mu_opt, self.q_opt = (
-            make_adam(self.mu.parameters(), config.actor_lr),
-            make_adam(self.q.parameters(), config.critic_lr),
-        )
         self.n_updates = 0
-
-    @torch.inference_mode()
-    def greedy_actions(self, obs: np.ndarray) -> np.ndarray:
-        with eval_mode(self.mu):
-            return self.mu(torch.as_tensor(obs, dtype=torch.float32)).numpy()
-
-    def explore(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        a = self.greedy_actions(obs[None])[0]
-        sigma = self.config.expl_noise * (self.high - self.low) / 2
-        return np.clip(a + sigma * rng.standard_normal(a.shape), self.low, self.high).astype(np.float32)
 
     def update(self, batch: Batch) -> None:
         cfg = self.config

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from rlcourse.algos.ppo import make_env, one_torch_thread, policy_fn
+from rlcourse.algos.ppo import make_env
 from rlcourse.algos.trust_region import (
     backtracking_line_search,
     conjugate_gradient,
@@ -40,11 +40,11 @@ from rlcourse.algos.trust_region import (
     mean_kl,
     surrogate,
 )
-from rlcourse.blocks.policies import ActorCritic
+from rlcourse.blocks.policies import ActorCritic, policy_fn
 from rlcourse.blocks.progress import progress
 from rlcourse.blocks.returns import gae
 from rlcourse.blocks.rollout import RolloutCollector
-from rlcourse.blocks.seeding import seed_everything
+from rlcourse.blocks.seeding import one_torch_thread, seed_everything
 
 
 @dataclass(frozen=True)

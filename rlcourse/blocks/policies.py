@@ -20,7 +20,7 @@ log-probabilities and values ``(B,)``. Observations may be numpy arrays or tenso
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -401,3 +401,27 @@ class TwinQCritic(nn.Module):
         self, obs: np.ndarray | torch.Tensor, act: np.ndarray | torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         return self.q1(obs, act), self.q2(obs, act)
+
+
+def policy_fn(model: ActorCritic) -> Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
+    """obs -> (a ~ pi(.|s), log pi(a|s)): an actor-critic's policy as the rollout collector calls it."""
+
+    def act(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        pi = model.dist(obs)
+        a = pi.sample()
+        return a, pi.log_prob(a)
+
+    return act
+
+
+def greedy_policy(model: ActorCritic) -> Callable[[np.ndarray], np.ndarray]:
+    """An actor-critic's deterministic policy, batched: argmax_a pi(a|s), or the Gaussian's mean."""
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            pi = model.dist(obs)
+            if isinstance(pi, Categorical):
+                return pi.probs.argmax(-1).numpy()
+            return pi.base_dist.loc.numpy()  # the env (or its ClipAction) clips to the box
+
+    return act

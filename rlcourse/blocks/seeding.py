@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import random
+from collections.abc import Iterator
 
 import gymnasium as gym
 import numpy as np
@@ -42,3 +44,21 @@ def seed_everything(seed: int, env: gym.Env | None = None) -> np.random.Generato
         env.reset(seed=seed)
         env.action_space.seed(seed)
     return np.random.default_rng(seed)
+
+
+@contextlib.contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Run torch on one thread inside the ``with`` block, then restore the caller's count.
+
+    For the course's small networks a second thread costs more in synchronisation than it
+    saves, and the thread count also changes the order of floating-point sums, so fixing it
+    is part of making a seed give the same run whatever the caller set.
+    """
+    import torch  # here, like above: lectures without networks need not load torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
