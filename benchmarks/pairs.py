@@ -77,22 +77,33 @@ def ours_dqn(env_id: str, steps: int, seed: int, callback: Callback, every: int)
     )
 
 
+def _sb3_every(every: int, evaluate: Callable[[int], bool]) -> Any:
+    """An SB3 callback that calls ``evaluate(env_steps)`` each time the step count crosses a
+    multiple of ``every`` (a vector env takes n_envs steps per call); True stops training."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Every(BaseCallback):
+        def _init_callback(self) -> None:
+            self.next_eval = every
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps < self.next_eval:
+                return True
+            self.next_eval += every
+            return not evaluate(self.num_timesteps)
+
+    return Every()
+
+
 def sb3_dqn(env_id: str, steps: int, seed: int, callback: Callback, every: int) -> None:
     from stable_baselines3 import DQN
-    from stable_baselines3.common.callbacks import BaseCallback
 
     model = DQN("MlpPolicy", env_id, seed=seed, device="cpu", verbose=0, **SB3_DQN_CARTPOLE)
 
     def act(obs: np.ndarray) -> np.ndarray:  # a batch of observations -> their greedy actions
         return model.predict(obs, deterministic=True)[0]
 
-    class Every(BaseCallback):
-        def _on_step(self) -> bool:
-            if self.num_timesteps % every == 0:
-                return not callback(self.num_timesteps, act)
-            return True
-
-    model.learn(total_timesteps=steps, callback=Every())
+    model.learn(total_timesteps=steps, callback=_sb3_every(every, lambda t: callback(t, act)))
 
 
 # rl-baselines3-zoo, hyperparams/sac.yml, Pendulum-v1 (everything else SB3's SAC defaults:
@@ -143,7 +154,6 @@ def _sb3_continuous(algo: str, settings: dict[str, Any]) -> Train:
     def train(env_id: str, steps: int, seed: int, callback: Callback, every: int) -> None:
         import gymnasium as gym
         import stable_baselines3
-        from stable_baselines3.common.callbacks import BaseCallback
         from stable_baselines3.common.noise import NormalActionNoise
 
         kwargs = dict(settings)
@@ -157,13 +167,7 @@ def _sb3_continuous(algo: str, settings: dict[str, Any]) -> Train:
         def act(obs: np.ndarray) -> np.ndarray:
             return model.predict(obs, deterministic=True)[0]
 
-        class Every(BaseCallback):
-            def _on_step(self) -> bool:
-                if self.num_timesteps % every == 0:
-                    return not callback(self.num_timesteps, act)
-                return True
-
-        model.learn(total_timesteps=steps, callback=Every())
+        model.learn(total_timesteps=steps, callback=_sb3_every(every, lambda t: callback(t, act)))
 
     return train
 
@@ -221,7 +225,6 @@ def ours_ppo(env_id: str, steps: int, seed: int, callback: Callback, every: int)
 def sb3_ppo(env_id: str, steps: int, seed: int, callback: Callback, every: int) -> None:
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -244,23 +247,50 @@ def sb3_ppo(env_id: str, steps: int, seed: int, callback: Callback, every: int) 
             obs = norm.normalize_obs(obs)
         return model.predict(obs, deterministic=True)[0]
 
-    class Every(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.next = every
+    def evaluate(t: int) -> bool:
+        if not isinstance(norm, VecNormalize):
+            return callback(t, act)
+        norm.training = False  # the statistics stay frozen during the evaluation
+        try:
+            return callback(t, act)
+        finally:
+            norm.training = True
 
-        def _on_step(self) -> bool:  # n_envs steps per call: evaluate when a multiple of every is crossed
-            if self.num_timesteps >= self.next:
-                self.next += every
-                if isinstance(norm, VecNormalize):
-                    norm.training = False  # frozen for the evaluation
-                    stop = callback(self.num_timesteps, act)
-                    norm.training = True
-                    return not stop
-                return not callback(self.num_timesteps, act)
-            return True
+    model.learn(total_timesteps=steps, callback=_sb3_every(every, evaluate))
 
-    model.learn(total_timesteps=steps, callback=Every())
+
+# rl-baselines3-zoo, hyperparams/a2c.yml, CartPole-v1 (n_envs 8, ent_coef 0.0); the rest are
+# SB3's A2C defaults (RMSprop 7e-4, n_steps 5, gae_lambda 1.0, vf_coef 0.5, max_grad_norm 0.5).
+SB3_A2C_CARTPOLE: dict[str, Any] = dict(n_envs=8, ent_coef=0.0)
+
+
+def ours_a2c(env_id: str, steps: int, seed: int, callback: Callback, every: int) -> None:
+    from rlcourse.algos.a2c import A2CConfig, train_a2c
+    from rlcourse.blocks.policies import greedy_policy
+
+    train_a2c(
+        env_id,
+        A2CConfig(total_steps=steps),
+        seed,
+        callback=lambda step, model: callback(step, greedy_policy(model)),
+        callback_every=every,
+    )
+
+
+def sb3_a2c(env_id: str, steps: int, seed: int, callback: Callback, every: int) -> None:
+    import torch
+    from stable_baselines3 import A2C
+    from stable_baselines3.common.env_util import make_vec_env
+
+    torch.set_num_threads(1)  # as ours: small networks, and no thread oversubscription on a shared CPU
+    settings = dict(SB3_A2C_CARTPOLE)
+    env = make_vec_env(env_id, n_envs=settings.pop("n_envs"), seed=seed)
+    model = A2C("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **settings)
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return model.predict(obs, deterministic=True)[0]
+
+    model.learn(total_timesteps=steps, callback=_sb3_every(every, lambda t: callback(t, act)))
 
 
 PAIRS: dict[str, Pair] = {
@@ -296,6 +326,17 @@ PAIRS: dict[str, Pair] = {
         ours=ours_td3,
         peer=sb3_td3,
         peer_settings=SB3_TD3_PENDULUM,
+    ),
+    "a2c": Pair(
+        name="a2c",
+        env_id="CartPole-v1",
+        steps=100_000,
+        solve_return=475.0,
+        eval_episodes=20,
+        eval_every=5000,
+        ours=ours_a2c,
+        peer=sb3_a2c,
+        peer_settings=SB3_A2C_CARTPOLE,
     ),
     "ppo": Pair(
         name="ppo",
