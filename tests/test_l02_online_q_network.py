@@ -22,7 +22,7 @@ def test_the_target_is_dqns_and_bootstraps_unless_terminated():
 
 def test_short_runs_are_deterministic_and_record_every_step():
     config = OnlineQConfig(
-        total_steps=300, epsilon_decay_steps=150, replay=True, target_network=True, target_period=50
+        total_steps=300, eps_decay_steps=150, replay=True, target_network=True, target_update_every=50
     )
     a, b = train_q_network(config, seed=0), train_q_network(config, seed=0)
     assert a["max_q"].shape == (300,)

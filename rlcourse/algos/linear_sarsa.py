@@ -38,7 +38,7 @@ class SarsaConfig:
     gamma: float = 1.0
     """Discount factor gamma; Mountain Car is episodic and undiscounted (1.0)."""
 
-    epsilon: float = 0.0
+    eps: float = 0.0
     """Probability epsilon of a uniformly random action (epsilon-greedy); 0 to 0.1. With
     q initialised to 0, which is optimistic here, 0 explores enough (S&B section 10.1)."""
 
@@ -153,12 +153,12 @@ def train(
         if episode > 0:
             obs, _ = env.reset()
         idx = coder.indices(obs)  # computed once per state, shared by all actions
-        a = epsilon_greedy(q_values(w, idx), config.epsilon, rng)
+        a = epsilon_greedy(q_values(w, idx), config.eps, rng)
         while True:
             obs, r, terminated, truncated, _ = env.step(a)
             steps[episode] += 1
             idx_next = coder.indices(obs)
-            a_next = epsilon_greedy(q_values(w, idx_next), config.epsilon, rng)
+            a_next = epsilon_greedy(q_values(w, idx_next), config.eps, rng)
             w = semi_gradient_sarsa_update(
                 w, idx, a, float(r), idx_next, a_next, config.gamma, config.alpha, terminated
             )

@@ -8,7 +8,7 @@ module trains it two ways and records the largest Q estimate it ever makes:
 - *online*: one update per environment step, on that step's transition only, with the
   target computed by the network being trained (the "naive" Neural Q-learning);
 - *stabilised*: DQN's two fixes, an experience-replay buffer sampled in minibatches and
-  a target network copied every ``target_period`` steps (Mnih et al. 2015).
+  a target network copied every ``target_update_every`` steps (Mnih et al. 2015).
 
 CartPole pays +1 per step, so no discounted return can exceed 1 / (1 - gamma); an
 estimate above that bound is "soft divergence" (van Hasselt et al. 2018, "Deep
@@ -52,11 +52,11 @@ class OnlineQConfig:
     """Adam step size alpha (typical 1e-4 .. 1e-3)."""
     hidden: int = 64
     """Width of the two hidden layers of the Q-network."""
-    epsilon_start: float = 1.0
+    eps_start: float = 1.0
     """Exploration rate epsilon at the first step."""
-    epsilon_end: float = 0.05
+    eps_end: float = 0.05
     """Exploration rate after the linear decay."""
-    epsilon_decay_steps: int = 2_500
+    eps_decay_steps: int = 2_500
     """Steps over which epsilon decays linearly."""
     replay: bool = False
     """Sample minibatches from a replay buffer (True) or learn from the latest transition only."""
@@ -66,7 +66,7 @@ class OnlineQConfig:
     """Replay capacity N (transitions)."""
     batch_size: int = 32
     """Minibatch size when ``replay`` is on."""
-    target_period: int = 100
+    target_update_every: int = 100
     """Steps C between copies of the online weights into the target network (10 .. 10,000)."""
 
 
@@ -101,7 +101,7 @@ def train_q_network(config: OnlineQConfig, seed: int) -> dict[str, np.ndarray]:
     s, _ = env.reset(seed=seed)
     env.action_space.seed(seed)  # the exploring actions' own generator
     for t in range(config.total_steps):
-        epsilon = linear_schedule(config.epsilon_start, config.epsilon_end, config.epsilon_decay_steps, t)
+        epsilon = linear_schedule(config.eps_start, config.eps_end, config.eps_decay_steps, t)
         with torch.no_grad():
             q_s = q(torch.as_tensor(s, dtype=torch.float32)).numpy()
         max_q[t] = float(q_s.max())
@@ -139,7 +139,7 @@ def train_q_network(config: OnlineQConfig, seed: int) -> dict[str, np.ndarray]:
         opt.zero_grad()
         loss.backward()
         opt.step()
-        if config.target_network and (t + 1) % config.target_period == 0:
+        if config.target_network and (t + 1) % config.target_update_every == 0:
             hard_update(q_targ, q)
 
         s = s_next
