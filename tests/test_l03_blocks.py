@@ -205,3 +205,24 @@ def test_epsilon_greedy_random_action_source():
         assert a == (int(ref.sample()) if coins.random() < 0.5 else 1)
     with pytest.raises(ValueError):
         epsilon_greedy(np.zeros((2, 3)), 0.5, rng, space.sample)
+
+
+def test_epsilon_greedy_evaluates_a_function_q_only_for_greedy_actions():
+    calls = []
+
+    def q():
+        calls.append(1)
+        return np.array([0.0, 2.0, 1.0])
+
+    rng, ref = np.random.default_rng(9), np.random.default_rng(9)
+    actions = [epsilon_greedy(q, 0.5, rng, random_action=lambda: int(rng.integers(3))) for _ in range(400)]
+    explored = []
+    for _ in range(400):
+        explored.append(ref.random() < 0.5)
+        if explored[-1]:
+            ref.integers(3)
+    assert len(calls) == explored.count(False)  # q is evaluated for the greedy actions only
+    rng = np.random.default_rng(9)
+    assert actions == [epsilon_greedy(q(), 0.5, rng) for _ in range(400)]  # the same stream as the values
+    with pytest.raises(ValueError):
+        epsilon_greedy(q, 0.5, rng)  # a function q needs random_action

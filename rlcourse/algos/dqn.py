@@ -16,8 +16,7 @@ but not the task, so the value of the state where it happened is still bootstrap
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
@@ -32,7 +31,7 @@ from rlcourse.blocks.exploration import epsilon_greedy
 from rlcourse.blocks.q_networks import QNetwork, nature_cnn_body
 from rlcourse.blocks.replay import ReplayBuffer
 from rlcourse.blocks.schedules import linear_schedule
-from rlcourse.blocks.seeding import seed_everything
+from rlcourse.blocks.seeding import one_torch_thread, seed_everything
 from rlcourse.blocks.target_networks import hard_update, make_target, polyak_update
 from rlcourse.envs.make import make_env
 
@@ -295,7 +294,11 @@ class Agent:
         """Epsilon-greedy on the current network; with noisy layers, on a fresh draw of the noise."""
         if self.q.noisy:  # the noise is the exploration: a new draw for every action
             self.q.reset_noise()
-        return epsilon_greedy(self.q.q_values(torch.as_tensor(obs)[None])[0].numpy(), eps, rng)
+
+        def q_s() -> np.ndarray:  # called only for a greedy action: random ones skip the network
+            return self.q.q_values(torch.as_tensor(obs)[None])[0].numpy()
+
+        return epsilon_greedy(q_s, eps, rng, random_action=lambda: int(rng.integers(self.q.n_actions)))
 
 
 # ----------------------------------------------------------------------------------------
@@ -417,7 +420,7 @@ def train_dqn(
         raise ValueError(f"callback_every must be >= 1; got {callback_every}")
     if target_fn is not td_target and (config.double or config.rainbow.distributional):
         raise ValueError("target_fn replaces the one-step target of plain (non-double, non-C51) DQN")
-    with _one_torch_thread():  # small networks: thread start-up costs more than it saves
+    with one_torch_thread():  # small networks: thread start-up costs more than it saves
         rng = seed_everything(seed)
         env = make_env(env_id)
         if not isinstance(env.action_space, gym.spaces.Discrete):
@@ -505,13 +508,3 @@ def _gradient_step(
     opt.step()
     if ext.prioritized:  # p_i = |delta_i| + eps for the replayed transitions
         buffer.update_priorities(sample["idx"], td_error.numpy())
-
-
-@contextlib.contextmanager
-def _one_torch_thread() -> Iterator[None]:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
