@@ -17,7 +17,7 @@ def test_the_target_is_dqns_and_bootstraps_unless_terminated():
     y = td_target(r, q_next.max(dim=1).values, 0.9, terminated)
     torch.testing.assert_close(y, torch.tensor([1 + 0.9 * 5, 1.0, 0.9 * -1]))
     assert oq.td_target is td_target  # one Q-learning target in the course
-    assert getattr(oq, "q_learning_target", td_target) is td_target  # at most another name for it
+    assert not hasattr(oq, "q_learning_target")
 
 
 def test_short_runs_are_deterministic_and_record_every_step():

@@ -70,10 +70,6 @@ class OnlineQConfig:
     """Steps C between copies of the online weights into the target network (10 .. 10,000)."""
 
 
-# The name lecture 02's notebook shows; the one Q-learning target of the course is DQN's.
-q_learning_target = td_target
-
-
 def q_network(obs_dim: int, n_actions: int, hidden: int) -> nn.Module:
     """State in, one Q-value per action out (the seed's "state-in-values-out" design)."""
     return mlp([obs_dim, hidden, hidden, n_actions], activation=nn.ReLU)
