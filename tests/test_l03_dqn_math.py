@@ -305,3 +305,11 @@ def test_c51_loss_hand_computed():
     # Terminal with r = 0: all mass on z = 0, m = (1, 0); the loss is -log p_0 = log 2.
     torch.testing.assert_close(per_sample, T([float(np.log(2.0))]))
     assert not priority.requires_grad and per_sample.requires_grad
+
+
+def test_n_step_window_of_one_passes_steps_through():
+    w = NStepWindow(n=1, gamma=0.5)
+    o = [np.array([float(i)]) for i in range(3)]
+    assert w.push(o[0], 1, 2.5, o[1], False, False) == [(o[0], 1, 2.5, o[1], False, False, 1)]
+    assert w.push(o[1], 0, -1.0, o[2], True, False) == [(o[1], 0, -1.0, o[2], True, False, 1)]
+    assert not w.window

@@ -143,6 +143,8 @@ class NStepWindow:
         self, obs: np.ndarray, a: int, r: float, next_obs: np.ndarray, terminated: bool, truncated: bool
     ) -> list[Transition]:
         """Add a step; return the n-step transitions now complete (oldest first)."""
+        if self.n == 1:  # plain DQN: each step is its own transition (and the cheapest path)
+            return [Transition(obs, a, r, next_obs, terminated, truncated, 1)]
         self.window.append((obs, a, r, next_obs, terminated, truncated))
         out = []
         while self.window and (len(self.window) == self.n or terminated or truncated):
