@@ -10,7 +10,7 @@ value) are stored separately. The learner bootstraps unless ``terminated``.
 
 A stored transition may be an n-step one: ``r`` is then the discounted reward sum of up
 to n steps and ``n`` how many steps it spans, so the learner discounts the bootstrap by
-gamma ** n (see :func:`rlcourse.algos.dqn.discounted_reward_sum`).
+gamma ** n (see :func:`rlcourse.blocks.returns.discounted_reward_sum`).
 
 Actions are integer indices by default (DQN, ``Discrete`` spaces); continuous-control
 learners (DDPG, TD3, SAC) store float vectors: pass ``action_shape`` and
