@@ -303,3 +303,22 @@ def test_make_vector_env_is_seeded():
         return ro.obs
 
     assert torch.equal(run(3), run(3)) and not torch.equal(run(3), run(4))
+
+
+def test_training_log_counts_steps_keeps_episodes_and_calls_back_at_each_crossing():
+    from types import SimpleNamespace
+
+    from rlcourse.blocks.rollout import TrainingLog
+
+    calls = []
+    log = TrainingLog(lambda steps, model: calls.append((steps, model)) or steps >= 300, callback_every=100)
+    rolls = [
+        SimpleNamespace(n_transitions=64, ep_ret=np.array(r)) for r in ([1.0], [], [2.0, 3.0], [], [4.0])
+    ]
+    stops = [log.record(roll, "m") for roll in rolls]
+    # 64, 128 (crosses 100), 192, 256 (crosses 200), 320 (crosses 300: the callback says stop)
+    assert calls == [(128, "m"), (256, "m"), (320, "m")]
+    assert stops == [False, False, False, False, True]
+    assert log.steps == 320 and log.returns == [1.0, 2.0, 3.0, 4.0] and log.ends == [64, 192, 192, 320]
+    with pytest.raises(ValueError, match="callback_every"):
+        TrainingLog(None, 0)

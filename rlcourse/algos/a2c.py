@@ -31,7 +31,7 @@ import torch
 from rlcourse.blocks.policies import ActorCritic, greedy_policy, policy_fn
 from rlcourse.blocks.progress import progress
 from rlcourse.blocks.returns import gae
-from rlcourse.blocks.rollout import Rollout, RolloutCollector, make_vector_env
+from rlcourse.blocks.rollout import Rollout, RolloutCollector, TrainingLog, make_vector_env
 from rlcourse.blocks.seeding import seed_everything
 
 
@@ -238,21 +238,16 @@ def train_a2c(
     collector = RolloutCollector(env, policy_fn(model), model.value)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     n_updates = -(-cfg.total_steps // cfg.batch_size)
-    returns, ends, steps, next_callback = [], [], 0, callback_every
+    log = TrainingLog(callback, callback_every)
     start = time.perf_counter()
     try:
         bar = progress(range(n_updates), desc=f"A2C seed {seed}", disable=not show_progress)
         for _ in bar:
             roll = collector.collect(cfg.n_steps)
             a2c_update(roll, model, opt, cfg, adv_fn)
-            steps += roll.n_transitions
-            returns += roll.ep_ret.tolist()
-            ends += [steps] * len(roll.ep_ret)  # to the resolution of one rollout
-            if callback is not None and steps >= next_callback:
-                next_callback += callback_every
-                if callback(steps, model):
-                    break
+            if log.record(roll, model):
+                break
     finally:
         env.close()
     seconds = time.perf_counter() - start
-    return A2CResult(model, np.asarray(returns), np.asarray(ends), steps, seconds)
+    return A2CResult(model, np.asarray(log.returns), np.asarray(log.ends), log.steps, seconds)

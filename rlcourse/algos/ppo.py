@@ -39,7 +39,7 @@ from torch.distributions import Categorical, Distribution, Independent, Normal
 from rlcourse.blocks.policies import ActorCritic, greedy_policy, policy_fn  # noqa: F401 (greedy_policy: re-exported for lecture 06)
 from rlcourse.blocks.progress import progress
 from rlcourse.blocks.returns import gae
-from rlcourse.blocks.rollout import RolloutCollector, make_vector_env
+from rlcourse.blocks.rollout import RolloutCollector, TrainingLog, make_vector_env
 from rlcourse.blocks.seeding import one_torch_thread, seed_everything
 
 
@@ -475,7 +475,7 @@ def train_ppo(
         # eps 1e-5: Huang et al. 2022, detail 3; foreach: one fused kernel per step for the small tensors
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, eps=1e-5, foreach=True)
         n_iters = -(-cfg.total_steps // cfg.batch_size)
-        returns, ends, stats, steps, next_callback = [], [], [], 0, callback_every
+        log, stats = TrainingLog(callback, callback_every), []
         beta = cfg.beta_init if cfg.penalty == "kl" else 0.0
         start = time.perf_counter()
         try:
@@ -497,14 +497,9 @@ def train_ppo(
                 if cfg.penalty == "kl":
                     beta = adaptive_kl_coef(beta, st.kl, cfg.kl_target)
                 model.update_obs_stats(batch.obs)  # after the update: the next rollout's normalisation
-                steps += roll.n_transitions
-                returns += roll.ep_ret.tolist()
-                ends += [steps] * len(roll.ep_ret)
-                if callback is not None and steps >= next_callback:
-                    next_callback += callback_every
-                    if callback(steps, model):
-                        break
+                if log.record(roll, model):
+                    break
         finally:
             env.close()
         seconds = time.perf_counter() - start
-    return PPOResult(model, np.asarray(returns), np.asarray(ends), stats, steps, seconds)
+    return PPOResult(model, np.asarray(log.returns), np.asarray(log.ends), stats, log.steps, seconds)

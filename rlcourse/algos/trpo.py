@@ -43,7 +43,7 @@ from rlcourse.algos.trust_region import (
 from rlcourse.blocks.policies import ActorCritic, policy_fn
 from rlcourse.blocks.progress import progress
 from rlcourse.blocks.returns import gae
-from rlcourse.blocks.rollout import RolloutCollector
+from rlcourse.blocks.rollout import RolloutCollector, TrainingLog
 from rlcourse.blocks.seeding import one_torch_thread, seed_everything
 
 
@@ -280,7 +280,7 @@ def train_trpo(
         v_params = [*model.v_body.parameters(), *model.v_head.parameters()]
         v_opt = torch.optim.Adam(v_params, lr=cfg.vf_lr, foreach=True)
         n_iters = -(-cfg.total_steps // cfg.batch_size)
-        returns, ends, stats, steps, next_callback = [], [], [], 0, callback_every
+        log, stats = TrainingLog(callback, callback_every), []
         start = time.perf_counter()
         try:
             for _ in progress(range(n_iters), desc=f"TRPO seed {seed}", disable=not show_progress):
@@ -292,14 +292,9 @@ def train_trpo(
                     a = (a - a.mean()) / (a.std() + 1e-8)
                 stats.append(trpo_step(model, obs, act, roll.flatten(roll.logp), a, cfg))
                 fit_value(model, v_opt, obs, roll.flatten(adv + roll.v), cfg, generator)
-                steps += roll.n_transitions
-                returns += roll.ep_ret.tolist()
-                ends += [steps] * len(roll.ep_ret)
-                if callback is not None and steps >= next_callback:
-                    next_callback += callback_every
-                    if callback(steps, model):
-                        break
+                if log.record(roll, model):
+                    break
         finally:
             env.close()
         seconds = time.perf_counter() - start
-    return TRPOResult(model, np.asarray(returns), np.asarray(ends), stats, steps, seconds)
+    return TRPOResult(model, np.asarray(log.returns), np.asarray(log.ends), stats, log.steps, seconds)

@@ -325,3 +325,36 @@ def _has_episode_statistics(envs: gym.vector.VectorEnv) -> bool:
             return True
         envs = envs.env
     return False
+
+
+class TrainingLog:
+    """What an on-policy training loop records after each rollout, and its callback.
+
+    It counts env steps, keeps the undiscounted return of every episode that finished (from
+    the rollout's episode statistics) with the env step it finished at (to the resolution
+    of one rollout), and calls ``callback(env_steps, model)`` each time the count crosses
+    a multiple of ``callback_every``.
+
+    Args:
+        callback: called as ``callback(env_steps, model)``; True stops training (or None).
+        callback_every: env steps between callbacks, >= 1.
+    """
+
+    def __init__(
+        self, callback: Callable[[int, Any], bool] | None = None, callback_every: int = 10_000
+    ) -> None:
+        if callback_every < 1:
+            raise ValueError(f"callback_every must be >= 1; got {callback_every}")
+        self.callback, self.callback_every = callback, callback_every
+        self.steps, self.returns, self.ends = 0, [], []
+        self._next_callback = callback_every
+
+    def record(self, roll: Rollout, model: Any) -> bool:
+        """Add one rollout; return True when the callback asks to stop training."""
+        self.steps += roll.n_transitions
+        self.returns += roll.ep_ret.tolist()
+        self.ends += [self.steps] * len(roll.ep_ret)
+        if self.callback is None or self.steps < self._next_callback:
+            return False
+        self._next_callback += self.callback_every
+        return bool(self.callback(self.steps, model))
