@@ -32,7 +32,7 @@ from rlcourse.blocks.policies import ActorCritic, greedy_policy, policy_fn
 from rlcourse.blocks.progress import progress
 from rlcourse.blocks.returns import gae
 from rlcourse.blocks.rollout import Rollout, RolloutCollector, TrainingLog, make_vector_env
-from rlcourse.blocks.seeding import seed_everything
+from rlcourse.blocks.seeding import one_torch_thread, seed_everything
 
 
 @dataclass(frozen=True)
@@ -232,22 +232,25 @@ def train_a2c(
     Returns:
         The :class:`A2CResult`.
     """
-    seed_everything(seed)
-    env = make_vector_env(env_id, cfg.n_envs, seed)
-    model = ActorCritic(env.single_observation_space.shape[0], env.single_action_space, cfg.hidden)
-    collector = RolloutCollector(env, policy_fn(model), model.value)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    n_updates = -(-cfg.total_steps // cfg.batch_size)
-    log = TrainingLog(callback, callback_every)
-    start = time.perf_counter()
-    try:
-        bar = progress(range(n_updates), desc=f"A2C seed {seed}", disable=not show_progress)
-        for _ in bar:
-            roll = collector.collect(cfg.n_steps)
-            a2c_update(roll, model, opt, cfg, adv_fn)
-            if log.record(roll, model):
-                break
-    finally:
-        env.close()
-    seconds = time.perf_counter() - start
+    # One thread, as in PPO and TRPO: small networks, and a seed gives the same run whatever
+    # thread count the caller set.
+    with one_torch_thread():
+        seed_everything(seed)
+        env = make_vector_env(env_id, cfg.n_envs, seed)
+        model = ActorCritic(env.single_observation_space.shape[0], env.single_action_space, cfg.hidden)
+        collector = RolloutCollector(env, policy_fn(model), model.value)
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+        n_updates = -(-cfg.total_steps // cfg.batch_size)
+        log = TrainingLog(callback, callback_every)
+        start = time.perf_counter()
+        try:
+            bar = progress(range(n_updates), desc=f"A2C seed {seed}", disable=not show_progress)
+            for _ in bar:
+                roll = collector.collect(cfg.n_steps)
+                a2c_update(roll, model, opt, cfg, adv_fn)
+                if log.record(roll, model):
+                    break
+        finally:
+            env.close()
+        seconds = time.perf_counter() - start
     return A2CResult(model, np.asarray(log.returns), np.asarray(log.ends), log.steps, seconds)
