@@ -15,16 +15,18 @@ from rlcourse.algos.alphazero import (
     Replay,
     alphazero_loss,
     augment,
+    load_checkpoint,
     outcome_probabilities_vs_random,
     outcomes_vs_solver,
     play_games,
     random_policy,
+    save_checkpoint,
     self_play,
     train,
 )
 from rlcourse.algos.game_solvers import TicTacToeSolver
 from rlcourse.blocks.seeding import one_torch_thread
-from rlcourse.envs.games import TicTacToe
+from rlcourse.envs.games import ConnectFour, TicTacToe
 
 
 def test_loss_by_hand():
@@ -133,3 +135,25 @@ def test_exact_probabilities_against_random():
     # A player who always takes the lowest free cell loses to random play sometimes.
     lowest = lambda states: [g.legal_actions(s)[0] for s in states]  # noqa: E731
     assert outcome_probabilities_vs_random(g, lowest, True)[-1.0] > 0
+
+
+def test_convolutional_network_reads_the_board_and_round_trips(tmp_path):
+    g = ConnectFour()
+    torch.manual_seed(0)
+    net = PolicyValueNet(84, 7, (16,), channels=(4, 4), board_shape=g.board_shape).eval()
+    s = g.play([3, 3, 2])
+    x = torch.from_numpy(np.stack([g.encode(s), g.encode(g.play([3]))]))
+    logits, v = net(x)
+    assert logits.shape == (2, 7) and v.shape == (2,) and (v.abs() < 1).all()
+    # The unflattening is the planes' own layout: the first conv sees plane 0 as channel 0.
+    conv = net.trunk[1]
+    assert isinstance(conv, torch.nn.Conv2d) and conv.in_channels == 2
+    planes = torch.from_numpy(g.planes(s))[None]
+    np.testing.assert_allclose(net.trunk[:2](x[:1]).detach(), conv(planes).detach(), atol=1e-6)
+    cfg = AlphaZeroConfig(hidden=(16,), channels=(4, 4))
+    save_checkpoint(tmp_path / "c.pt", net, g, cfg)
+    net2, g2, cfg2 = load_checkpoint(tmp_path / "c.pt")
+    assert g2.name == g.name and tuple(cfg2["channels"]) == (4, 4)
+    torch.testing.assert_close(net2(x), net(x))
+    with pytest.raises(ValueError, match="rows, cols"):
+        PolicyValueNet(84, 7, (16,), channels=(4,))

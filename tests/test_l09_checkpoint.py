@@ -1,4 +1,4 @@
-"""Lecture 09: the committed Connect Four checkpoint loads, is small, and still beats pure UCT."""
+"""Lecture 09: the committed Connect Four checkpoint loads, is small, beats pure UCT and finds wins."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from rlcourse.algos import alphazero as az
+from rlcourse.algos.game_solvers import ConnectFourSolver, winning_positions
 from rlcourse.blocks.seeding import one_torch_thread
 
 CKPT = files("rlcourse") / "checkpoints" / "connect_four.pt"
@@ -26,6 +27,10 @@ def test_checkpoint_is_small_and_documented(loaded):
     assert game.name == "connect_four" and net.n_actions == 7 and cfg["n_sims"] == N_SIMS
     meta = json.loads((files("rlcourse") / "checkpoints" / "connect_four.json").read_text())
     assert "tools/train_alphazero.py" in meta["command"] and meta["seed"] == cfg["seed"]
+    assert (
+        meta["iterations"] == cfg["n_iters"]
+        and meta["self_play_games"] == cfg["n_iters"] * cfg["games_per_iter"]
+    )
 
 
 def test_checkpoint_beats_uct_with_equal_simulations(loaded):
@@ -39,3 +44,14 @@ def test_checkpoint_beats_uct_with_equal_simulations(loaded):
         )
     # The lecture measures 40 games; 8 keep this test cheap. It wins more than it loses.
     assert (r == 1).sum() > (r == -1).sum(), r
+
+
+def test_checkpoint_finds_the_winning_move_near_the_end(loaded):
+    # The lecture's claim, on 200 other positions than the lecture's (rng 2, not 1): with
+    # proofs and AlphaZero's 800 simulations the agent plays a winning move in >= 90%.
+    net, game, _ = loaded
+    tests = winning_positions(ConnectFourSolver(), 200, np.random.default_rng(2))
+    with one_torch_thread():
+        moves = az.search_policy(game, net, 800, prove=True)([s for s, _ in tests])
+    hit = np.mean([a in w for a, (_, w) in zip(moves, tests, strict=True)])
+    assert hit >= 0.9, hit

@@ -110,3 +110,97 @@ def test_custom_score_function_is_used():
         0
     ]
     assert root.n[0] == 10 and root.n[1:].sum() == 0
+
+
+# ----------------------------------------------------------------------------- proofs (MCTS-Solver)
+
+
+def _tree(root):
+    """Every node of a search tree."""
+    stack, out = [root], []
+    while stack:
+        node = stack.pop()
+        out.append(node)
+        stack.extend(ch for ch in node.children if ch is not None)
+    return out
+
+
+def _lying_evaluator(game, favoured):
+    """Priors that put almost all mass on ``favoured(state)`` and values that always say "winning"."""
+
+    def evaluate(states):
+        priors = np.array([game.legal_mask(s) * 1e-3 for s in states])
+        for row, s in zip(priors, states, strict=True):
+            row[favoured(s)] = 1.0
+        return priors / priors.sum(axis=1, keepdims=True), np.full(len(states), 0.9)
+
+    return evaluate
+
+
+def test_every_proof_in_the_tree_agrees_with_the_exact_solver():
+    from rlcourse.algos.game_solvers import TicTacToeSolver
+
+    g, solver, rng = TicTacToe(), TicTacToeSolver(), np.random.default_rng(0)
+    n_proofs = 0
+    for _ in range(20):
+        s = g.initial()
+        for _ in range(int(rng.integers(0, 5))):
+            s = g.apply(s, int(rng.choice(g.legal_actions(s))))
+        if g.terminal_value(s) is not None:
+            continue
+        root = puct_search(g, [s], uniform_evaluator(g), MCTSConfig(n_sims=300, prove=True))[0]
+        for node in _tree(root):
+            if node.proven is not None:
+                n_proofs += 1
+                assert node.proven == solver.value(node.state)
+    assert n_proofs > 200  # the searches proved many positions, deep ones included
+
+
+def test_proofs_reach_the_root_and_pick_the_winning_move():
+    from rlcourse.algos.game_solvers import TicTacToeSolver
+
+    g, solver = TicTacToe(), TicTacToeSolver()
+    # X has 0 and 4, O has 1 and 8: X wins by 6 (threats at 3 and 2) or 3 (threats at 6 and 5)...
+    s = g.play([0, 1, 4, 8])
+    winning = [a for a, v in solver.action_values(s).items() if v == 1]
+    assert 0 < len(winning) < len(g.legal_actions(s))
+    root = puct_search(g, [s], uniform_evaluator(g), MCTSConfig(n_sims=400, prove=True))[0]
+    assert root.proven == 1.0 and root.visits < 100  # solved, then no longer searched
+    (won,) = [
+        a for a, ch in zip(root.actions, root.children, strict=True) if ch is not None and ch.proven == -1.0
+    ]
+    assert won in winning and best_actions(g, [root], use_proofs=True) == [won]
+    # The plain search keeps searching and only estimates the root's value.
+    plain = puct_search(g, [s], uniform_evaluator(g), MCTSConfig(n_sims=400))[0]
+    assert plain.proven is None and plain.visits == 400
+
+
+def test_a_move_proved_to_lose_is_never_played_while_another_is_not():
+    g = ConnectFour()
+    # The second player to move; the first threatens to complete column 0 on top of 0, 0, 0.
+    s = g.play([0, 6, 0, 6, 0])
+    block = 0
+    ev = _lying_evaluator(g, lambda st: 3)  # the priors ignore the threat
+    root = puct_search(g, [s], ev, MCTSConfig(n_sims=60, prove=True))[0]
+    for i, a in enumerate(root.actions):
+        ch = root.children[i]
+        if a != block and ch is not None:
+            assert ch.proven == 1.0  # every other move lets the first player win at once
+    assert best_actions(g, [root], use_proofs=True) == [block]
+    # Without proofs the lying priors and values keep the search on column 3.
+    assert best_actions(g, puct_search(g, [s], ev, MCTSConfig(n_sims=60))) == [3]
+
+
+def test_a_root_with_a_win_in_one_is_solved_before_any_simulation():
+    g = ConnectFour()
+    s = g.play([0, 1, 0, 1, 0, 1])  # the first player completes column 0
+    ev = _lying_evaluator(g, lambda st: 6)
+    root = puct_search(g, [s], ev, MCTSConfig(n_sims=50, prove=True))[0]
+    assert root.proven == 1.0 and root.visits == 0
+    assert best_actions(g, [root], use_proofs=True) == [0]
+
+
+def test_without_proofs_only_terminal_nodes_are_exact():
+    g = ConnectFour()
+    root = puct_search(g, [g.play([0, 1, 0, 1, 0])], uniform_evaluator(g), MCTSConfig(n_sims=200))[0]
+    assert all((node.proven is None) == (node.terminal is None) for node in _tree(root))

@@ -2,13 +2,19 @@
 
 The command that made ``rlcourse/checkpoints/connect_four.pt``::
 
-    .venv/bin/python tools/train_alphazero.py --iters 90 --seed 0
+    .venv/bin/python tools/train_alphazero.py --iters 120 --seed 0
 
 It saves the checkpoint (and ``connect_four.json``: command, seed, iterations, wall time)
 after every iteration, so a run stopped early leaves the checkpoint of its last finished
 iteration; the first ``k`` iterations do not depend on ``--iters``, so that checkpoint is
-the one ``--iters k`` makes. Training is single-threaded (one torch thread): the committed
-run took 696 s (90 iterations, 5,760 self-play games) on one core of a 2-core machine.
+the one ``--iters k`` makes. Training is single-threaded (one torch thread) and gives the
+same weights, bit for bit, from the same seed: the committed run (120 iterations, 7,680
+self-play games) took about 50 minutes on one core of a 2-core machine.
+
+The network reads the board with three 3x3 convolutions of 32 channels before one fully
+connected layer of 128: the same small filters spot a line of stones anywhere on the board.
+An MLP of two layers of 256 on the flattened board, trained the same way, played clearly
+worse (lecture 09 says how the checkpoint is checked).
 """
 
 from __future__ import annotations
@@ -26,7 +32,8 @@ from rlcourse.envs.games import ConnectFour
 
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "rlcourse" / "checkpoints"
 
-#: The Connect Four run: 64 parallel self-play games of 50 simulations per move.
+#: The Connect Four run: 64 parallel self-play games of 50 simulations per move, a small
+#: convolutional network.
 CONNECT_FOUR = AlphaZeroConfig(
     games_per_iter=64,
     n_sims=50,
@@ -37,13 +44,14 @@ CONNECT_FOUR = AlphaZeroConfig(
     updates_per_iter=100,
     lr=1e-3,
     c_l2=1e-4,
-    hidden=(256, 256),
+    hidden=(128,),
+    channels=(32, 32, 32),
 )
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--iters", type=int, default=90, help="self-play/training iterations")
+    parser.add_argument("--iters", type=int, default=120, help="self-play/training iterations")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=CHECKPOINTS / "connect_four.pt")
     args = parser.parse_args(argv)

@@ -89,7 +89,9 @@ class AlphaZeroConfig:
     c_l2: float = 1e-4
     """L2 weight ``c`` in the loss. AlphaZero: 1e-4."""
     hidden: tuple[int, ...] = (128, 128)
-    """Widths of the network's shared hidden layers."""
+    """Widths of the network's shared fully connected layers."""
+    channels: tuple[int, ...] = ()
+    """Channels of the 3x3 convolutions before them (none: an MLP)."""
     seed: int = 0
     """Seeds NumPy (noise, moves, minibatches) and torch (initial weights)."""
 
@@ -132,12 +134,42 @@ def augment(game: Game, planes: np.ndarray, pi: np.ndarray) -> tuple[np.ndarray,
 
 
 class PolicyValueNet(nn.Module):
-    """A small MLP with a policy head (logits of ``p``) and a value head (``v`` in (-1, 1))."""
+    """A small network with a policy head (logits of ``p``) and a value head (``v`` in (-1, 1)).
 
-    def __init__(self, x_dim: int, n_actions: int, hidden: Sequence[int] = (128, 128)) -> None:
+    The trunk is an optional stack of 3x3 convolutions over the board's two planes (the
+    same few weights read a line of stones anywhere on the board, as in AlphaGo Zero's
+    residual tower, much shallower), then fully connected layers of widths ``hidden``;
+    with ``channels=()`` it is a plain MLP on the flattened planes.
+
+    Args:
+        x_dim: length of the flat input, ``2 * rows * cols``.
+        n_actions: the game's number of actions.
+        hidden: widths of the fully connected layers.
+        channels: channels of each convolution (none by default).
+        board_shape: ``(rows, cols)``, needed with convolutions.
+    """
+
+    def __init__(
+        self,
+        x_dim: int,
+        n_actions: int,
+        hidden: Sequence[int] = (128, 128),
+        channels: Sequence[int] = (),
+        board_shape: tuple[int, int] | None = None,
+    ) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         d = x_dim
+        if channels:
+            if board_shape is None or 2 * board_shape[0] * board_shape[1] != x_dim:
+                raise ValueError(f"convolutions need the board's (rows, cols) with 2 * rows * cols = {x_dim}")
+            layers.append(nn.Unflatten(1, (2, *board_shape)))
+            c_in = 2
+            for c in channels:
+                layers += [nn.Conv2d(c_in, c, 3, padding=1), nn.ReLU()]
+                c_in = c
+            layers.append(nn.Flatten())
+            d = c_in * board_shape[0] * board_shape[1]
         for h in hidden:
             layers += [nn.Linear(d, h), nn.ReLU()]
             d = h
@@ -145,6 +177,7 @@ class PolicyValueNet(nn.Module):
         self.policy_head = nn.Linear(d, n_actions)
         self.value_head = nn.Linear(d, 1)
         self.x_dim, self.n_actions, self.hidden = x_dim, n_actions, tuple(hidden)
+        self.channels, self.board_shape = tuple(channels), board_shape
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h = self.trunk(x)
@@ -314,7 +347,7 @@ def train(
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
     x_dim = game.encode(game.initial()).size
-    net = net or PolicyValueNet(x_dim, game.n_actions, cfg.hidden)
+    net = net or PolicyValueNet(x_dim, game.n_actions, cfg.hidden, cfg.channels, game.board_shape)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     replay = Replay(cfg.buffer_size, x_dim, game.n_actions)
     log, start = TrainLog(), time.perf_counter()
@@ -355,19 +388,22 @@ def search_policy(
     score_fn: ScoreFn = puct_score,
     cfg: AlphaZeroConfig | None = None,
     parts: SearchParts | None = None,
+    prove: bool = False,
 ) -> Policy:
     """The agent as it plays for real: PUCT without noise, the most visited move.
 
     ``net=None`` searches with uniform priors and zero values. ``score_fn`` replaces the
-    PUCT score and ``parts.backup`` the backup (the exercises' capstone).
+    PUCT score and ``parts.backup`` the backup (the exercises' capstone). ``prove`` keeps
+    proven wins and losses in the tree and plays a proved win (``MCTSConfig.prove``).
     """
     backup = (parts or SearchParts()).backup
     evaluate = uniform_evaluator(game) if net is None else net_evaluator(game, net)
     base = cfg or AlphaZeroConfig()
-    mcfg = MCTSConfig(n_sims, base.c_init, base.c_base, base.dirichlet_alpha, 0.0)
+    mcfg = MCTSConfig(n_sims, base.c_init, base.c_base, base.dirichlet_alpha, 0.0, prove)
 
     def policy(states: Sequence[GameState]) -> list[int]:
-        return best_actions(game, puct_search(game, states, evaluate, mcfg, None, score_fn, backup))
+        roots = puct_search(game, states, evaluate, mcfg, None, score_fn, backup)
+        return best_actions(game, roots, use_proofs=prove)
 
     return policy
 
@@ -486,6 +522,8 @@ def save_checkpoint(path: str | Path, net: PolicyValueNet, game: Game, cfg: Alph
             "x_dim": net.x_dim,
             "n_actions": net.n_actions,
             "hidden": list(net.hidden),
+            "channels": list(net.channels),
+            "board_shape": list(game.board_shape),
             "config": asdict(cfg),
             "state_dict": {k: v.detach().float().clone() for k, v in net.state_dict().items()},
         },
@@ -496,7 +534,10 @@ def save_checkpoint(path: str | Path, net: PolicyValueNet, game: Game, cfg: Alph
 def load_checkpoint(path: str | Path) -> tuple[PolicyValueNet, Game, dict[str, Any]]:
     """The network, its game and its training config from :func:`save_checkpoint`'s file."""
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    net = PolicyValueNet(ckpt["x_dim"], ckpt["n_actions"], ckpt["hidden"])
+    channels, shape = ckpt.get("channels", []), ckpt.get("board_shape")
+    net = PolicyValueNet(
+        ckpt["x_dim"], ckpt["n_actions"], ckpt["hidden"], channels, tuple(shape) if shape else None
+    )
     net.load_state_dict(ckpt["state_dict"])
     net.eval()
     return net, GAMES[ckpt["game"]](), ckpt["config"]

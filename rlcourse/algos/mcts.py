@@ -149,7 +149,7 @@ class Node:
     Arrays run over the legal actions ``actions`` (not over all of the game's actions).
     """
 
-    __slots__ = ("actions", "children", "n", "prior", "state", "terminal", "visits", "w")
+    __slots__ = ("actions", "children", "n", "prior", "proven", "state", "terminal", "visits", "w")
 
     def __init__(self, game: Game, state: GameState) -> None:
         self.state = state
@@ -161,6 +161,9 @@ class Node:
         self.w = np.zeros(k)
         self.prior: np.ndarray | None = None  # set at expansion
         self.visits = 0  # N(s): simulations through this node
+        #: The exact value for the player to move once the search has proved it (+1, 0 or -1):
+        #: the game's outcome at a terminal node; set by a proving search (``MCTSConfig.prove``).
+        self.proven: float | None = self.terminal
 
     @property
     def expanded(self) -> bool:
@@ -254,6 +257,9 @@ class MCTSConfig:
     0.15 (shogi), 0.03 (Go), roughly 10 / (typical number of legal moves); about 1 here."""
     root_eps: float = 0.0
     """Weight ``eps`` of the root noise; 0.25 in self-play, 0 when the agent plays for real."""
+    prove: bool = False
+    """Back up proven wins and losses as well as estimates (the MCTS-Solver of Winands,
+    Bjornsson and Saito 2008): see :func:`puct_search`."""
 
 
 def puct_search(
@@ -283,6 +289,15 @@ def puct_search(
         backup_fn: the negamax backup (:func:`negamax_backup` or the student's).
         noise_fn: the root noise's mixing (:func:`mix_dirichlet_noise` or the student's).
 
+    With ``cfg.prove`` the search also keeps **proofs** (the MCTS-Solver of Winands,
+    Bjornsson and Saito 2008, with AlphaZero's estimates in place of rollouts): a leaf
+    where the mover can win at once is a proven win, worth exactly +1, and needs no
+    network; a node with a child proved lost for *its* mover is a proven win, one whose
+    children are all proved has their exact negamax value; a proved node is evaluated by
+    its value, like a terminal one; selection never enters a move proved to lose; a
+    proved root is not searched further. Use :func:`best_actions` with ``use_proofs=True``
+    so that a proved winning move is played.
+
     Returns:
         The roots, in the order of ``states``; ``visit_policy(root.visit_counts(...), tau)``
         is the search's policy.
@@ -305,17 +320,31 @@ def puct_search(
         return np.asarray(values, dtype=float)
 
     expand(roots, is_root=True)
+    if cfg.prove:
+        for root in roots:
+            _win_in_one(game, root)
     for _ in range(cfg.n_sims):
         pending: list[tuple[list[tuple[Node, int]], Node]] = []
         for root in roots:
+            if root.proven is not None:  # solved: nothing left to search
+                continue
             node, path = root, []
-            while node.terminal is None and node.expanded:
+            while node.proven is None and node.expanded:
                 c = exploration_rate(node.visits, cfg.c_init, cfg.c_base)
-                i = int(np.argmax(score_fn(node.q, node.prior, node.n, node.visits, c)))
+                score = score_fn(node.q, node.prior, node.n, node.visits, c)
+                if cfg.prove:  # never walk into a move proved to lose
+                    score = np.where(
+                        [ch is not None and ch.proven == 1.0 for ch in node.children], -np.inf, score
+                    )
+                i = int(np.argmax(score))
                 path.append((node, i))
                 node = node.child(game, i)
-            if node.terminal is not None:
-                _backup(path, node, node.terminal, backup_fn)
+            if node.proven is None and cfg.prove:
+                _win_in_one(game, node)
+            if node.proven is not None:  # terminal, or proved: its exact value, no network
+                _backup(path, node, node.proven, backup_fn)
+                if cfg.prove:
+                    _prove_upwards(path)
             else:
                 pending.append((path, node))
         if pending:
@@ -335,6 +364,47 @@ def uniform_evaluator(game: Game) -> Evaluator:
     return evaluate
 
 
-def best_actions(game: Game, roots: Sequence[Node]) -> list[int]:
-    """The most visited action of each root (first on a tie): how the agent plays for real."""
-    return [int(r.actions[int(np.argmax(r.n))]) for r in roots]
+def best_actions(game: Game, roots: Sequence[Node], use_proofs: bool = False) -> list[int]:
+    """The most visited action of each root (first on a tie): how the agent plays for real.
+
+    With ``use_proofs`` (after a search with ``MCTSConfig.prove``), a move proved to win is
+    played whatever its visits, and a move proved to lose only when every move is.
+    """
+    out = []
+    for r in roots:
+        n = r.n.copy()
+        if use_proofs:
+            proofs = np.array([np.nan if ch is None or ch.proven is None else ch.proven for ch in r.children])
+            if (proofs == -1.0).any():  # the opponent's loss: our win
+                n = (proofs == -1.0).astype(float)
+            elif not (proofs == 1.0).all():
+                n[proofs == 1.0] = -1.0
+        out.append(int(r.actions[int(np.argmax(n))]))
+    return out
+
+
+# ----------------------------------------------------------------------------- proofs
+
+
+def _win_in_one(game: Game, node: Node) -> bool:
+    """Mark ``node`` proved won if its mover can complete a line at once (and add that child)."""
+    for i, a in enumerate(node.actions):
+        s = game.apply(node.state, int(a))
+        if game.terminal_value(s) == -1.0:
+            if node.children[i] is None:
+                node.children[i] = Node(game, s)
+            node.proven = 1.0
+            return True
+    return False
+
+
+def _prove_upwards(path: list[tuple[Node, int]]) -> None:
+    """Carry a proof at the end of ``path`` up the tree as far as it settles the parents' values."""
+    for node, i in reversed(path):
+        proven_child = node.children[i].proven
+        if proven_child == -1.0:  # this move wins
+            node.proven = 1.0
+        elif all(ch is not None and ch.proven is not None for ch in node.children):
+            node.proven = max(-ch.proven for ch in node.children) + 0.0
+        else:
+            return
