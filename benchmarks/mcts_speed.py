@@ -74,7 +74,7 @@ def measure(game: Game, net: az.PolicyValueNet, repeats: int) -> dict[str, float
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=21)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
     ttt = TicTacToe()

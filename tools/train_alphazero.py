@@ -9,7 +9,7 @@ after every iteration, so a run stopped early leaves the checkpoint of its last 
 iteration; the first ``k`` iterations do not depend on ``--iters``, so that checkpoint is
 the one ``--iters k`` makes. Training is single-threaded (one torch thread) and gives the
 same weights, bit for bit, from the same seed: the committed run (120 iterations, 7,680
-self-play games) took about 50 minutes on one core of a 2-core machine.
+self-play games) took 46 minutes on one core of a 2-core machine.
 
 The network reads the board with three 3x3 convolutions of 32 channels before one fully
 connected layer of 128: the same small filters spot a line of stones anywhere on the board.
