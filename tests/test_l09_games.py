@@ -138,3 +138,11 @@ def test_connect_four_full_board_draw():
     assert g.terminal_value(s) is None
     s = g.apply(s, 6)
     assert g.terminal_value(s) == 0.0
+
+
+def test_win_in_one_finds_the_first_line_completing_move():
+    cf, ttt = ConnectFour(), TicTacToe()
+    assert cf.win_in_one(cf.play([0, 1, 0, 1, 0, 1])) == 0  # the first player completes column 0
+    assert cf.win_in_one(cf.play([0, 1, 0, 1, 0])) is None  # the second player has no line yet
+    assert ttt.win_in_one(ttt.play([0, 3, 1, 4])) == 2
+    assert ttt.win_in_one(ttt.initial()) is None

@@ -523,7 +523,7 @@ def save_checkpoint(path: str | Path, net: PolicyValueNet, game: Game, cfg: Alph
             "n_actions": net.n_actions,
             "hidden": list(net.hidden),
             "channels": list(net.channels),
-            "board_shape": list(game.board_shape),
+            "board_shape": list(net.board_shape) if net.board_shape else None,
             "config": asdict(cfg),
             "state_dict": {k: v.detach().float().clone() for k, v in net.state_dict().items()},
         },

@@ -173,7 +173,7 @@ def winning_positions(
             s = g.apply(s, int(rng.choice(g.legal_actions(s))))
         if g.terminal_value(s) is not None or s.ply != n_plies:
             continue
-        if any(g.apply(s, a).lost for a in g.legal_actions(s)):
+        if g.win_in_one(s) is not None:
             continue
         q = solver.action_values(s)
         winning = [a for a, v in q.items() if v == 1]

@@ -388,14 +388,12 @@ def best_actions(game: Game, roots: Sequence[Node], use_proofs: bool = False) ->
 
 def _win_in_one(game: Game, node: Node) -> bool:
     """Mark ``node`` proved won if its mover can complete a line at once (and add that child)."""
-    for i, a in enumerate(node.actions):
-        s = game.apply(node.state, int(a))
-        if game.terminal_value(s) == -1.0:
-            if node.children[i] is None:
-                node.children[i] = Node(game, s)
-            node.proven = 1.0
-            return True
-    return False
+    a = game.win_in_one(node.state)
+    if a is None:
+        return False
+    node.child(game, int(np.flatnonzero(node.actions == a)[0]))
+    node.proven = 1.0
+    return True
 
 
 def _prove_upwards(path: list[tuple[Node, int]]) -> None:

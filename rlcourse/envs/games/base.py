@@ -64,6 +64,13 @@ class Game:
             return 0.0
         return None
 
+    def win_in_one(self, s: GameState) -> int | None:
+        """The first legal action that completes a line for the player to move, or None."""
+        for a in self.legal_actions(s):
+            if self.apply(s, a).lost:
+                return a
+        return None
+
     def legal_mask(self, s: GameState) -> np.ndarray:
         """Boolean vector of length ``n_actions``, True at the legal actions."""
         mask = np.zeros(self.n_actions, dtype=bool)
