@@ -16,7 +16,7 @@ ROOT_FLAG := $(if $(filter 0,$(shell id -u)),--allow-root,)
 export MUJOCO_GL ?= egl
 export PYDEVD_DISABLE_FILE_VALIDATION := 1
 
-.PHONY: setup sandbox-tools render-libs site-tools site lab test lint unit notebooks exercises environment bench clean
+.PHONY: setup sandbox-tools render-libs site-tools site lab test lint unit notebooks exercises environment bench portability clean
 
 $(PY):
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "rlcourse needs Python >= 3.11, found " + sys.version.split()[0]'
@@ -104,13 +104,25 @@ exercises: setup
 	$(VENV)/bin/rlcourse exercises check
 
 unit: setup
-	$(PY) -m pytest -n $(JOBS) --durations=15 tests --doctest-modules rlcourse
+	$(PY) -m pytest -n $(JOBS) --durations=15 tests --doctest-modules rlcourse \
+		--ignore=tests/test_course_solutions_grade.py
 
-# Every notebook of the three folders, executed cell by cell in the course kernel.
+# Every notebook of the three folders, executed cell by cell in the course kernel, and the
+# test that grades each solution notebook (the capstones): under a CPU arithmetic other than
+# this machine's (AVX2 kernels on an AVX-512 CPU, torch's non-vectorised ones elsewhere), so
+# that every learning claim is checked on trajectories the CPU would not take by itself.
+# `make notebooks ARITHMETIC=` runs them natively.
+ARITHMETIC ?= $$($(PY) tools/portability.py --other)
 notebooks: setup
-	$(PY) -m pytest -p no:cacheprovider -n $(JOBS) --dist loadfile --nbval-lax \
+	@echo "notebooks and capstones under: $(ARITHMETIC)"
+	env $(ARITHMETIC) $(PY) -m pytest -p no:cacheprovider -n $(JOBS) --dist loadfile --nbval-lax \
 		--nbval-kernel-name $(KERNEL) --nbval-cell-timeout 600 \
-		-o testpaths= notebooks solutions exercises
+		-o testpaths= notebooks solutions exercises tests/test_course_solutions_grade.py
+
+# Every notebook of notebooks/ and solutions/ and the capstone tests under each emulated CPU
+# arithmetic (native, avx2, default); prints the table and writes benchmarks/results/portability.md.
+portability: setup
+	$(PY) tools/portability.py --jobs $(JOBS)
 
 # The benchmark (not part of `make test`): rlcourse's agents beside Stable-Baselines3, each
 # notebook's time, the whole suite's time, and the grader's throughput. Writes bench-out/.

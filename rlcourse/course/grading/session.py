@@ -23,6 +23,7 @@ from typing import Any
 
 import psutil
 
+from rlcourse.blocks.claims import ARITHMETIC_VARIABLES
 from rlcourse.course.grading.cgroup import Cgroup
 from rlcourse.course.grading.sandbox import Sandbox
 from rlcourse.course.grading.worker import MAX_MESSAGE, bootstrap
@@ -112,6 +113,11 @@ class Session:
             "RLCOURSE_GRADING": "1",
             "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
         }
+        # An emulated CPU arithmetic (rlcourse.blocks.claims.CPU_ARITHMETIC) reaches the worker, so
+        # that an instructor can check that a correct submission passes under another CPU's kernels.
+        for key in ARITHMETIC_VARIABLES:
+            if key in os.environ:
+                env[key] = os.environ[key]
         argv = [sys.executable, *bootstrap(self.build), str(cmd_r), str(evt_w)]
         command = self.sandbox.command(argv, self.build, self.slot)
         if self.cgroups:

@@ -1,0 +1,178 @@
+"""Claims about learning, asserted so that they hold on every student's machine.
+
+A training run's trajectory depends on the CPU it runs on: torch, MKL and oneDNN pick
+their kernels by instruction set, sums round differently, and after a few hundred updates
+two machines follow two different runs from the same seed. A claim such as "this agent
+solves CartPole" is therefore a claim about a *distribution* of runs, and the course
+asserts it in one of two ways:
+
+- **k of n**: the notebook trains ``n`` seeds and asserts that at least ``k`` of them
+  succeed. ``k`` comes from a committed sweep (``tools/sweeps.py``; its results are
+  ``rlcourse/sweeps/*.json``) over seeds and over the CPU arithmetics below: the sweep's
+  success count gives a one-sided lower confidence bound ``p_lo`` on one run's success
+  probability (Clopper and Pearson 1934), and ``k`` is the largest count that ``n``
+  runs reach with probability >= 99.9% when each succeeds with probability ``p_lo``.
+- **a margin**: one run, and a threshold on a continuous measure that every run of the
+  sweep clears by a stated margin.
+
+:data:`CPU_ARITHMETIC` names the emulated CPUs: the environment variables that make
+torch, MKL and oneDNN use the kernels of an AVX2 machine or of a machine without vector
+units, on this one.
+
+>>> round(pass_probability(4, 5, 0.99), 5)
+0.99902
+>>> success_lower_bound(20, 20) > 0.86
+True
+>>> k_of_n(5, 0.99)
+4
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from importlib import resources
+from typing import Any
+
+#: The target: a correct implementation passes a k-of-n assert with at least this probability.
+PASS_TARGET = 0.999
+
+#: Confidence of the lower bound on one run's success probability taken from a sweep.
+SWEEP_CONFIDENCE = 0.95
+
+#: Emulated CPUs. "native" leaves every library to choose; "avx2" is the arithmetic of most
+#: AMD and older Intel laptops; "default" is torch's non-vectorised kernels (with MKL and
+#: oneDNN limited to SSE4), the farthest from a modern x86 CPU that one machine can emulate.
+#: Each variable must be set before the library is imported, so a claim is run under one in a
+#: fresh process (``tools/sweeps.py``, ``tools/portability.py``).
+CPU_ARITHMETIC: dict[str, dict[str, str]] = {
+    "native": {},
+    "avx2": {"ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2", "ONEDNN_MAX_CPU_ISA": "AVX2"},
+    "default": {
+        "ATEN_CPU_CAPABILITY": "default",
+        "MKL_ENABLE_INSTRUCTIONS": "SSE4_2",
+        "ONEDNN_MAX_CPU_ISA": "SSE41",
+    },
+}
+
+
+#: Every variable that some entry of :data:`CPU_ARITHMETIC` sets.
+ARITHMETIC_VARIABLES: tuple[str, ...] = tuple(sorted({k for env in CPU_ARITHMETIC.values() for k in env}))
+
+
+def pass_probability(k: int, n: int, p: float) -> float:
+    """P(at least ``k`` of ``n`` independent runs succeed), each with probability ``p``.
+
+    >>> pass_probability(0, 3, 0.1)
+    1.0
+    >>> round(pass_probability(2, 2, 0.5), 6)
+    0.25
+    """
+    if not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n; got k={k}, n={n}")
+    if not 0.0 <= p <= 1.0:
+        raise ValueError(f"p must be a probability; got {p}")
+    return min(1.0, sum(math.comb(n, j) * p**j * (1 - p) ** (n - j) for j in range(k, n + 1)))
+
+
+def success_lower_bound(successes: int, trials: int, confidence: float = SWEEP_CONFIDENCE) -> float:
+    """One-sided Clopper-Pearson lower bound on a success probability.
+
+    The largest ``p`` such that ``successes`` or more of ``trials`` runs would be seen with
+    probability at most ``1 - confidence`` (found by bisection on the binomial tail, which
+    is increasing in ``p``). With every run a success it is ``(1 - confidence)^(1/trials)``.
+
+    >>> round(success_lower_bound(10, 10), 4) == round(0.05 ** 0.1, 4)
+    True
+    >>> success_lower_bound(0, 10)
+    0.0
+    """
+    if not 0 <= successes <= trials or trials < 1:
+        raise ValueError(f"need 0 <= successes <= trials and trials >= 1; got {successes} of {trials}")
+    if successes == 0:
+        return 0.0
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        if pass_probability(successes, trials, mid) < 1 - confidence:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def k_of_n(n: int, p: float, target: float = PASS_TARGET) -> int:
+    """The largest ``k`` such that ``n`` runs, each succeeding with probability ``p``, reach
+    ``k`` successes with probability >= ``target`` (0 when even one success is not that sure).
+    """
+    if n < 1:
+        raise ValueError(f"n must be >= 1; got {n}")
+    return max((k for k in range(n + 1) if pass_probability(k, n, p) >= target), default=0)
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A committed sweep: one claim's runs over seeds and CPU arithmetics.
+
+    Attributes:
+        name: the sweep's file name, without ``.json`` (``rlcourse/sweeps/NAME.json``).
+        claim: what one run must do to count as a success, in words.
+        runs: one dict a run, with ``seed``, ``cpu`` (a key of :data:`CPU_ARITHMETIC`),
+            ``passed`` (bool), ``seconds`` and the run's measures under ``metrics``.
+        machine: the machine the sweep ran on.
+    """
+
+    name: str
+    claim: str
+    runs: tuple[dict[str, Any], ...]
+    machine: str
+
+    @classmethod
+    def load(cls, name: str) -> Sweep:
+        """Read ``rlcourse/sweeps/NAME.json``."""
+        path = resources.files("rlcourse") / "sweeps" / f"{name}.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"no committed sweep named {name!r} (looked for {path})")
+        data = json.loads(path.read_text())
+        return cls(name=name, claim=data["claim"], runs=tuple(data["runs"]), machine=data["machine"])
+
+    @property
+    def trials(self) -> int:
+        return len(self.runs)
+
+    @property
+    def successes(self) -> int:
+        return sum(bool(r["passed"]) for r in self.runs)
+
+    @property
+    def cpus(self) -> tuple[str, ...]:
+        return tuple(c for c in CPU_ARITHMETIC if any(r["cpu"] == c for r in self.runs))
+
+    @property
+    def p_lo(self) -> float:
+        """The lower confidence bound on one run's success probability."""
+        return success_lower_bound(self.successes, self.trials)
+
+    def k_of_n(self, n: int) -> int:
+        """The k-of-n threshold for ``n`` runs that this sweep supports."""
+        return k_of_n(n, self.p_lo)
+
+    def metric(self, key: str, cpu: str | None = None) -> list[float]:
+        """One measure over the sweep's runs (those of one CPU arithmetic, if given)."""
+        return [float(r["metrics"][key]) for r in self.runs if cpu is None or r["cpu"] == cpu]
+
+    def summary(self, n: int | None = None) -> str:
+        """One line for a notebook: the sweep's count, the bound, and k of n if asked."""
+        by_cpu = ", ".join(
+            f"{c} {sum(r['passed'] for r in self.runs if r['cpu'] == c)}/{sum(r['cpu'] == c for r in self.runs)}"
+            for c in self.cpus
+        )
+        line = (
+            f"sweep {self.name}: {self.successes}/{self.trials} runs succeeded ({by_cpu}); "
+            f"one run succeeds with p >= {self.p_lo:.3f} ({SWEEP_CONFIDENCE:.0%} confidence)"
+        )
+        if n is not None:
+            k = self.k_of_n(n)
+            line += f"; so {k} of {n} pass with probability {pass_probability(k, n, self.p_lo):.4f}"
+        return line

@@ -1,0 +1,119 @@
+"""Every notebook and the capstone tests under each emulated CPU arithmetic, as one table.
+
+A lecture's learning claims must hold on a student's laptop, whose CPU makes torch, MKL and
+oneDNN pick other kernels than this machine's. This tool runs, for each arithmetic of
+``rlcourse.blocks.claims.CPU_ARITHMETIC`` (native, avx2, default), every notebook of
+``notebooks/`` and ``solutions/`` cell by cell (nbval, as ``make test`` does) and the test
+that grades each solution notebook (its capstone included), then prints one row a
+(notebook, arithmetic): passed or failed cells, and seconds.
+
+    python tools/portability.py                       # all three, writes benchmarks/results/portability.md
+    python tools/portability.py --cpus avx2 --jobs 2  # one arithmetic
+    python tools/portability.py --other               # the variables of a non-native arithmetic
+                                                      # for this CPU (make test uses them)
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from collections import defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from rlcourse.blocks.claims import ARITHMETIC_VARIABLES, CPU_ARITHMETIC  # noqa: E402
+
+CAPSTONE_TEST = "tests/test_course_solutions_grade.py"
+
+
+def other_arithmetic() -> str:
+    """A non-native arithmetic for this CPU: avx2 where torch would use AVX-512, else default."""
+    import torch
+
+    native = torch.backends.cpu.get_cpu_capability().lower()
+    return "avx2" if native.startswith("avx512") else "default"
+
+
+def _pytest(cpu: str, targets: list[str], jobs: int, nbval: bool) -> dict[str, list[float]]:
+    """Run pytest under one arithmetic; per file: [passed, failed, seconds]."""
+    with tempfile.TemporaryDirectory() as tmp:
+        xml = Path(tmp) / "junit.xml"
+        cmd = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-q", "-n", str(jobs)]
+        cmd += ["--dist", "loadfile", f"--junitxml={xml}"]
+        if nbval:
+            cmd += ["--nbval-lax", "--nbval-kernel-name", "rlcourse", "--nbval-cell-timeout", "600"]
+            cmd += ["-o", "testpaths="]
+        env = {**os.environ, **CPU_ARITHMETIC[cpu]}
+        for key in set(ARITHMETIC_VARIABLES) - set(CPU_ARITHMETIC[cpu]):
+            env.pop(key, None)  # "native" means none of them set
+        subprocess.run(cmd + targets, cwd=ROOT, env=env, check=False)
+        rows: dict[str, list[float]] = defaultdict(lambda: [0, 0, 0.0])
+        for case in ET.parse(xml).iter("testcase"):
+            if nbval:
+                key = case.get("classname", "").replace(".", "/", 1)  # "notebooks.03_dqn.ipynb"
+            else:
+                key = f"{CAPSTONE_TEST}[{case.get('name', '').split('[')[-1].rstrip(']')}]"
+            bad = any(child.tag in ("failure", "error") for child in case)
+            if any(child.tag == "skipped" for child in case):
+                continue
+            rows[key][1 if bad else 0] += 1
+            rows[key][2] += float(case.get("time", 0.0))
+        return dict(rows)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cpus", default=",".join(CPU_ARITHMETIC))
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "portability.md")
+    ap.add_argument("--other", action="store_true", help="print a non-native arithmetic's variables and exit")
+    args = ap.parse_args()
+    if args.other:
+        print(" ".join(f"{k}={v}" for k, v in CPU_ARITHMETIC[other_arithmetic()].items()))
+        return
+    cpus = args.cpus.split(",")
+    unknown = set(cpus) - set(CPU_ARITHMETIC)
+    if unknown:
+        sys.exit(f"unknown arithmetic {sorted(unknown)}; choose from {sorted(CPU_ARITHMETIC)}")
+    notebooks = sorted(
+        str(p.relative_to(ROOT)) for d in ("notebooks", "solutions") for p in (ROOT / d).glob("*.ipynb")
+    )
+    table: dict[tuple[str, str], list[float]] = {}
+    started = time.perf_counter()
+    for cpu in cpus:
+        for key, row in _pytest(cpu, notebooks, args.jobs, nbval=True).items():
+            table[key, cpu] = row
+        for key, row in _pytest(cpu, [CAPSTONE_TEST], args.jobs, nbval=False).items():
+            table[key, cpu] = row
+    import torch
+
+    lines = [
+        "| notebook or test | arithmetic | pass | cells or tests (passed/all) | seconds |",
+        "|---|---|---|---|---|",
+    ]
+    for (key, cpu), (ok, bad, secs) in sorted(table.items(), key=lambda kv: (kv[0][0], cpus.index(kv[0][1]))):
+        lines.append(
+            f"| {key} | {cpu} | {'yes' if bad == 0 else 'NO'} | {int(ok)}/{int(ok + bad)} | {secs:.0f} |"
+        )
+    failed = sorted({f"{k} ({c})" for (k, c), row in table.items() if row[1]})
+    head = (
+        f"Measured on {os.cpu_count()} cores, torch {torch.__version__}, native capability "
+        f"{torch.backends.cpu.get_cpu_capability()}, {args.jobs} workers; {time.perf_counter() - started:.0f} s in all."
+    )
+    text = head + "\n\n" + "\n".join(lines) + "\n"
+    print(text)
+    if args.cpus == ",".join(CPU_ARITHMETIC):
+        args.out.write_text(text)
+    if failed:
+        sys.exit("failed: " + ", ".join(failed))
+
+
+if __name__ == "__main__":
+    main()

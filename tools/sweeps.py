@@ -1,0 +1,367 @@
+"""Sweeps behind the course's learning claims: each claim's runs over seeds and CPU arithmetics.
+
+A learning claim in a lecture (a run solves, an agent never loses) is asserted either k of n
+or with a margin (``rlcourse.blocks.claims``). The numbers behind ``k`` or the margin come from
+the sweeps here: each sweep runs one claim's experiment, exactly as its notebook runs it, for
+every (CPU arithmetic, seed) pair, each in a fresh process with the arithmetic's environment
+variables set before torch is imported, and appends the runs to ``rlcourse/sweeps/NAME.json``.
+A run already in the file is not run again, so a sweep can be extended or resumed.
+
+    python tools/sweeps.py list
+    python tools/sweeps.py run l09_ttt --seeds 0-9 --cpus native,avx2,default --jobs 2
+    python tools/sweeps.py show l09_ttt --n 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "rlcourse" / "sweeps"
+
+
+# --- the experiments: each returns (passed, metrics) for one seed --------------------------
+
+
+def l09_ttt(seed: int) -> tuple[bool, dict]:
+    """Lecture 09: AlphaZero trained on tic-tac-toe as the notebook trains it, then played
+    against the perfect solver over every optimal line (and against a random player)."""
+    from rlcourse.algos import alphazero as az
+    from rlcourse.algos.game_solvers import TicTacToeSolver
+    from rlcourse.blocks.seeding import one_torch_thread
+    from rlcourse.envs.games import TicTacToe
+
+    ttt, solver = TicTacToe(), TicTacToeSolver()
+    cfg = az.AlphaZeroConfig(n_iters=15, games_per_iter=64, n_sims=32, temp_moves=4, seed=seed)
+    with one_torch_thread():
+        net, _ = az.train(ttt, cfg)
+        agent = az.search_policy(ttt, net, n_sims=32)
+        first = az.outcomes_vs_solver(ttt, solver, agent, agent_first=True)
+        second = az.outcomes_vs_solver(ttt, solver, agent, agent_first=False)
+        rnd_first = az.outcome_probabilities_vs_random(ttt, agent, agent_first=True)
+        rnd_second = az.outcome_probabilities_vs_random(ttt, agent, agent_first=False)
+    lines = sum(first.values()) + sum(second.values())
+    lost = first[-1.0] + second[-1.0]
+    metrics = {
+        "lost_lines": lost,
+        "lines": lines,
+        "lost_first": first[-1.0],
+        "lost_second": second[-1.0],
+        "random_first_win": rnd_first[1.0],
+        "random_loss": max(rnd_first[-1.0], rnd_second[-1.0]),
+    }
+    return lost == 0, metrics
+
+
+def _harness_run(
+    env_id: str, threshold: float, n_episodes: int, train: Callable, policy: Callable
+) -> tuple[bool, dict]:
+    """One training run judged by the course's harness (``threshold`` at two evaluations in a row)."""
+    from rlcourse.blocks.evaluation import EvaluationHarness
+
+    harness = EvaluationHarness(env_id, threshold=threshold, consecutive=2, n_episodes=n_episodes)
+    t0 = time.perf_counter()
+    train(lambda step, model: harness(step, policy(model)))
+    return harness.solved, {
+        "solved_step": harness.solved_step or -1,
+        "best": float(max(harness.returns)),
+        "train_s": round(time.perf_counter() - t0, 1),
+    }
+
+
+def l03_dqn(seed: int) -> tuple[bool, dict]:
+    """Lecture 03: DQN on CartPole-v1 with the lecture's settings, until solved (50k steps at most)."""
+    from rlcourse.algos.dqn import DQNConfig
+    from rlcourse.algos.dqn_experiments import train_until_solved
+
+    run = train_until_solved("CartPole-v1", DQNConfig.cartpole(), seed, threshold=475.0)
+    return bool(run.solved), {"solved_step": run.solved_step or -1}
+
+
+def _l04(seed: int, **changes) -> tuple[bool, dict]:
+    from rlcourse.algos import policy_gradient as pg
+
+    cfg = pg.ReinforceConfig(**{**pg.ReinforceConfig().__dict__, **changes})
+    res = pg.train_reinforce(cfg, seed, show_progress=False)
+    greedy = pg.greedy_return(res, n_episodes=20)
+    return greedy >= 475, {"greedy": greedy, "auc": float(res.returns.mean())}
+
+
+def l04_reinforce(seed: int) -> tuple[bool, dict]:
+    """Lecture 04: REINFORCE with a baseline on CartPole-v1; greedy mean >= 475 over 20 episodes."""
+    return _l04(seed, baseline=True)
+
+
+def l04_reinforce_boot(seed: int) -> tuple[bool, dict]:
+    """Lecture 04: the same, bootstrapping at the time limit."""
+    return _l04(seed, baseline=True, bootstrap_truncated=True)
+
+
+def l05_a2c(seed: int) -> tuple[bool, dict]:
+    """Lecture 05: A2C on CartPole-v1, 100k env steps at most, evaluated every 5000."""
+    from rlcourse.algos import a2c
+
+    def train(callback):
+        a2c.train_a2c(
+            "CartPole-v1", a2c.A2CConfig(total_steps=100_000), seed, callback=callback, callback_every=5000
+        )
+
+    from rlcourse.blocks.policies import greedy_policy
+
+    return _harness_run("CartPole-v1", 475.0, 20, train, greedy_policy)
+
+
+def _l06(seed: int, which: str) -> tuple[bool, dict]:
+    from rlcourse.algos import ppo, trpo
+
+    if which == "trpo":
+        fn, cfg, env_id, thr, n_ep = (
+            trpo.train_trpo,
+            trpo.TRPOConfig(total_steps=100_000),
+            "CartPole-v1",
+            475.0,
+            20,
+        )
+    elif which == "ppo":
+        fn, cfg, env_id, thr, n_ep = (
+            ppo.train_ppo,
+            ppo.PPOConfig(total_steps=100_000),
+            "CartPole-v1",
+            475.0,
+            20,
+        )
+    else:
+        fn, cfg = ppo.train_ppo, ppo.PPOConfig.inverted_pendulum(total_steps=60_000)
+        env_id, thr, n_ep = "InvertedPendulum-v5", 900.0, 10
+
+    def train(callback):
+        fn(env_id, cfg, seed, callback=callback, callback_every=5000)
+
+    return _harness_run(env_id, thr, n_ep, train, ppo.greedy_policy)  # as lecture 06 evaluates
+
+
+def l06_trpo(seed: int) -> tuple[bool, dict]:
+    """Lecture 06: TRPO on CartPole-v1, 100k env steps at most."""
+    return _l06(seed, "trpo")
+
+
+def l06_ppo(seed: int) -> tuple[bool, dict]:
+    """Lecture 06: PPO on CartPole-v1, 100k env steps at most."""
+    return _l06(seed, "ppo")
+
+
+def l06_ppo_ip(seed: int) -> tuple[bool, dict]:
+    """Lecture 06: PPO on InvertedPendulum-v5 (900 over 10 episodes), 60k env steps at most."""
+    return _l06(seed, "ppo_ip")
+
+
+def _l07(seed: int, which: str) -> tuple[bool, dict]:
+    from rlcourse.algos import sac, td3
+
+    if which == "sac":
+        fn, cfg, env_id, thr = sac.train_sac, sac.SACConfig.pendulum(), "Pendulum-v1", -200.0
+    elif which == "td3":
+        fn, cfg, env_id, thr = td3.train_td3, td3.TD3Config.pendulum(), "Pendulum-v1", -200.0
+    else:
+        fn, env_id, thr = sac.train_sac, "InvertedPendulum-v5", 900.0
+        cfg = sac.SACConfig.pendulum(gamma=0.99, actor_lr=3e-3, critic_lr=3e-3, total_steps=20_000)
+    return _harness_run(
+        env_id, thr, 10, lambda cb: fn(env_id, cfg, seed, callback=cb), lambda m: m.greedy_actions
+    )
+
+
+def l07_sac(seed: int) -> tuple[bool, dict]:
+    """Lecture 07: SAC on Pendulum-v1 (-200 over 10 episodes), the lecture's budget."""
+    return _l07(seed, "sac")
+
+
+def l07_td3(seed: int) -> tuple[bool, dict]:
+    """Lecture 07: TD3 on Pendulum-v1, the lecture's budget."""
+    return _l07(seed, "td3")
+
+
+def l07_sac_ip(seed: int) -> tuple[bool, dict]:
+    """Lecture 07: SAC on InvertedPendulum-v5 (900 over 10 episodes) within 20k env steps."""
+    return _l07(seed, "ip")
+
+
+def l08_apex(seed: int) -> tuple[bool, dict]:
+    """Lecture 08: Ape-X (4 actors, in one process, which the lecture shows equals the Ray run)
+    on CartPole-v1 within 60k env steps."""
+    from rlcourse.algos import apex
+    from rlcourse.algos.distributed import Backend
+
+    cfg = apex.ApexConfig(total_steps=60_000, n_actors=4)
+
+    def train(callback):
+        apex.train_apex(
+            "CartPole-v1", cfg, seed=seed, backend=Backend.local(), callback=callback, callback_every=2500
+        )
+
+    return _harness_run("CartPole-v1", 475.0, 20, train, lambda agent: agent.greedy_actions)
+
+
+def l08_impala(seed: int) -> tuple[bool, dict]:
+    """Lecture 08: IMPALA (4 actors, in one process) on CartPole-v1 within 100k env steps."""
+    from rlcourse.algos import impala
+    from rlcourse.algos.distributed import Backend
+
+    cfg = impala.ImpalaConfig(total_steps=100_000, n_actors=4)
+
+    def train(callback):
+        impala.train_impala(
+            "CartPole-v1", cfg, seed=seed, backend=Backend.local(), callback=callback, callback_every=5000
+        )
+
+    from rlcourse.blocks.policies import greedy_policy
+
+    return _harness_run("CartPole-v1", 475.0, 20, train, greedy_policy)
+
+
+SWEEPS: dict[str, tuple[Callable[[int], tuple[bool, dict]], str]] = {
+    "l03_dqn": (l03_dqn, "DQN solves CartPole-v1 (475 at two evaluations in a row) within 50k env steps"),
+    "l04_reinforce": (
+        l04_reinforce,
+        "REINFORCE with a baseline: greedy mean >= 475 over 20 episodes after training",
+    ),
+    "l04_reinforce_boot": (l04_reinforce_boot, "the same, bootstrapping at the time limit"),
+    "l05_a2c": (l05_a2c, "A2C solves CartPole-v1 within 100k env steps"),
+    "l06_trpo": (l06_trpo, "TRPO solves CartPole-v1 within 100k env steps"),
+    "l06_ppo": (l06_ppo, "PPO solves CartPole-v1 within 100k env steps"),
+    "l06_ppo_ip": (l06_ppo_ip, "PPO reaches 900 on InvertedPendulum-v5 within 60k env steps"),
+    "l07_sac": (l07_sac, "SAC reaches -200 on Pendulum-v1 within the lecture's budget"),
+    "l07_td3": (l07_td3, "TD3 reaches -200 on Pendulum-v1 within the lecture's budget"),
+    "l07_sac_ip": (l07_sac_ip, "SAC reaches 900 on InvertedPendulum-v5 within 20k env steps"),
+    "l08_apex": (l08_apex, "Ape-X solves CartPole-v1 within 60k env steps"),
+    "l08_impala": (l08_impala, "IMPALA solves CartPole-v1 within 100k env steps"),
+    "l09_ttt": (l09_ttt, "the trained tic-tac-toe agent loses no line against the perfect solver"),
+}
+
+
+# --- the runner -----------------------------------------------------------------------------
+
+
+def _machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import torch
+
+    return f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__} (native capability {torch.backends.cpu.get_cpu_capability()})"
+
+
+def _parse_seeds(text: str) -> list[int]:
+    seeds: list[int] = []
+    for part in text.split(","):
+        a, _, b = part.partition("-")
+        seeds.extend(range(int(a), int(b or a) + 1))
+    return seeds
+
+
+def _run_one(name: str, seed: int, cpu: str) -> dict:
+    from rlcourse.blocks.claims import CPU_ARITHMETIC
+
+    env = {**os.environ, **CPU_ARITHMETIC[cpu], "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, __file__, "one", name, str(seed)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(f"{name} seed {seed} on {cpu} failed:\n{proc.stderr[-3000:]}")
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    return {"seed": seed, "cpu": cpu, **result, "seconds": round(time.perf_counter() - t0, 1)}
+
+
+def _load(name: str) -> dict:
+    path = OUT / f"{name}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    return {
+        "claim": SWEEPS[name][1],
+        "script": f"python tools/sweeps.py run {name}",
+        "machine": "",
+        "runs": [],
+    }
+
+
+def run(name: str, seeds: list[int], cpus: list[str], jobs: int) -> None:
+    data = _load(name)
+    data["machine"] = _machine()
+    done = {(r["cpu"], r["seed"]) for r in data["runs"]}
+    todo = [(s, c) for s in seeds for c in cpus if (c, s) not in done]
+    print(f"{name}: {len(todo)} runs to do ({len(done)} already in the file)", flush=True)
+    OUT.mkdir(parents=True, exist_ok=True)
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        for r in pool.map(lambda sc: _run_one(name, *sc), todo):
+            data["runs"].append(r)
+            data["runs"].sort(key=lambda x: (list(SWEEP_CPUS).index(x["cpu"]), x["seed"]))
+            (OUT / f"{name}.json").write_text(json.dumps(data, indent=1) + "\n")
+            print(
+                f"  seed {r['seed']:3d} {r['cpu']:8s} passed={r['passed']!s:5s} {r['metrics']} {r['seconds']} s",
+                flush=True,
+            )
+
+
+def show(name: str, n: int | None) -> None:
+    from rlcourse.blocks.claims import Sweep
+
+    sweep = Sweep.load(name)
+    print(sweep.claim)
+    print(sweep.summary(n))
+    keys = sorted({k for r in sweep.runs for k in r["metrics"]})
+    for k in keys:
+        vals = sweep.metric(k)
+        print(f"  {k}: min {min(vals):.4g}, median {sorted(vals)[len(vals) // 2]:.4g}, max {max(vals):.4g}")
+
+
+SWEEP_CPUS = ("native", "avx2", "default")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("list")
+    r = sub.add_parser("run")
+    r.add_argument("name", choices=sorted(SWEEPS))
+    r.add_argument("--seeds", default="0-9")
+    r.add_argument("--cpus", default=",".join(SWEEP_CPUS))
+    r.add_argument("--jobs", type=int, default=2)
+    s = sub.add_parser("show")
+    s.add_argument("name")
+    s.add_argument("--n", type=int)
+    o = sub.add_parser("one")  # internal: one run, in the process the runner started
+    o.add_argument("name")
+    o.add_argument("seed", type=int)
+    args = ap.parse_args()
+    if args.cmd == "list":
+        for k, (_, claim) in SWEEPS.items():
+            print(f"{k:20s} {claim}")
+    elif args.cmd == "run":
+        run(args.name, _parse_seeds(args.seeds), args.cpus.split(","), args.jobs)
+    elif args.cmd == "show":
+        show(args.name, args.n)
+    else:
+        passed, metrics = SWEEPS[args.name][0](args.seed)
+        print(json.dumps({"passed": bool(passed), "metrics": metrics}))
+
+
+if __name__ == "__main__":
+    main()
