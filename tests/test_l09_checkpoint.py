@@ -10,6 +10,7 @@ import pytest
 
 from rlcourse.algos import alphazero as az
 from rlcourse.algos.game_solvers import ConnectFourSolver, winning_positions
+from rlcourse.blocks.claims import Sweep, k_of_n
 from rlcourse.blocks.seeding import one_torch_thread
 
 CKPT = files("rlcourse") / "checkpoints" / "connect_four.pt"
@@ -47,11 +48,13 @@ def test_checkpoint_beats_uct_with_equal_simulations(loaded):
 
 
 def test_checkpoint_finds_the_winning_move_near_the_end(loaded):
-    # The lecture's claim, on 200 other positions than the lecture's (rng 2, not 1): with
-    # proofs and AlphaZero's 800 simulations the agent plays a winning move in >= 90%.
+    # The lecture's claim, on 200 other positions than the lecture's (rng 2, not 1) and than the
+    # sweep's (rng 3-5): with proofs and AlphaZero's 800 simulations the agent plays a winning move
+    # in at least the sweep's k of 200 (and the sweep supports the course's 90%).
     net, game, _ = loaded
     tests = winning_positions(ConnectFourSolver(), 200, np.random.default_rng(2))
     with one_torch_thread():
         moves = az.search_policy(game, net, 800, prove=True)([s for s, _ in tests])
-    hit = np.mean([a in w for a, (_, w) in zip(moves, tests, strict=True)])
-    assert hit >= 0.9, hit
+    hits = sum(a in w for a, (_, w) in zip(moves, tests, strict=True))
+    k = k_of_n(len(tests), Sweep.load("l09_c4_endgame").pooled_lower_bound("hits", "positions"))
+    assert hits >= k, (hits, k)

@@ -22,6 +22,7 @@ from rlcourse.algos.robot_control import (
     two_link_ik,
 )
 from rlcourse.algos.sac import SquashedGaussianActor
+from rlcourse.blocks.claims import Sweep, k_of_n
 
 
 def test_cartesian_actions_put_the_fingertip_where_they_say():
@@ -70,4 +71,8 @@ def test_shipped_checkpoint_has_learned():
     untrained = SquashedGaussianActor(10, 2, -np.ones(2), np.ones(2), tuple(meta["config"]["hidden"]))
     before = evaluate_actor(untrained, n_episodes=20, seed=31_337, env_id=meta["env_id"])
     assert trained.final_distance.mean() < 0.5 * before.final_distance.mean()
-    assert trained.success.sum() >= 18, trained.final_distance
+    # The notebook's threshold, from the committed sweep of the same checkpoint on 300 other episodes.
+    sweep = Sweep.load("l10_arm")
+    assert trained.success.sum() >= k_of_n(20, sweep.pooled_lower_bound("successes", "episodes")), (
+        trained.final_distance
+    )

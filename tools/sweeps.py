@@ -63,19 +63,26 @@ def l09_ttt(seed: int) -> tuple[bool, dict]:
 
 
 def _harness_run(
-    env_id: str, threshold: float, n_episodes: int, train: Callable, policy: Callable
+    env_id: str,
+    threshold: float,
+    n_episodes: int,
+    train: Callable,
+    policy: Callable,
+    extra: Callable | None = None,
 ) -> tuple[bool, dict]:
-    """One training run judged by the course's harness (``threshold`` at two evaluations in a row)."""
+    """One training run judged by the course's harness (``threshold`` at two evaluations in a row);
+    ``extra`` maps the training result to more measures."""
     from rlcourse.blocks.evaluation import EvaluationHarness
 
     harness = EvaluationHarness(env_id, threshold=threshold, consecutive=2, n_episodes=n_episodes)
     t0 = time.perf_counter()
-    train(lambda step, model: harness(step, policy(model)))
-    return harness.solved, {
+    result = train(lambda step, model: harness(step, policy(model)))
+    metrics = {
         "solved_step": harness.solved_step or -1,
         "best": float(max(harness.returns)),
         "train_s": round(time.perf_counter() - t0, 1),
     }
+    return harness.solved, {**metrics, **(extra(result) if extra else {})}
 
 
 def l03_dqn(seed: int) -> tuple[bool, dict]:
@@ -97,8 +104,11 @@ def _l04(seed: int, **changes) -> tuple[bool, dict]:
 
 
 def l04_reinforce(seed: int) -> tuple[bool, dict]:
-    """Lecture 04: REINFORCE with a baseline on CartPole-v1; greedy mean >= 475 over 20 episodes."""
-    return _l04(seed, baseline=True)
+    """Lecture 04: REINFORCE with a baseline on CartPole-v1; greedy mean >= 475 over 20 episodes.
+    The same seed without the baseline is run too, for the area under the learning curve."""
+    passed, metrics = _l04(seed, baseline=True)
+    _, without = _l04(seed, baseline=False)
+    return passed, {**metrics, "greedy_without": without["greedy"], "auc_without": without["auc"]}
 
 
 def l04_reinforce_boot(seed: int) -> tuple[bool, dict]:
@@ -111,7 +121,7 @@ def l05_a2c(seed: int) -> tuple[bool, dict]:
     from rlcourse.algos import a2c
 
     def train(callback):
-        a2c.train_a2c(
+        return a2c.train_a2c(
             "CartPole-v1", a2c.A2CConfig(total_steps=100_000), seed, callback=callback, callback_every=5000
         )
 
@@ -144,7 +154,7 @@ def _l06(seed: int, which: str) -> tuple[bool, dict]:
         env_id, thr, n_ep = "InvertedPendulum-v5", 900.0, 10
 
     def train(callback):
-        fn(env_id, cfg, seed, callback=callback, callback_every=5000)
+        return fn(env_id, cfg, seed, callback=callback, callback_every=5000)
 
     return _harness_run(env_id, thr, n_ep, train, ppo.greedy_policy)  # as lecture 06 evaluates
 
@@ -167,8 +177,19 @@ def l06_ppo_ip(seed: int) -> tuple[bool, dict]:
 def _l07(seed: int, which: str) -> tuple[bool, dict]:
     from rlcourse.algos import sac, td3
 
+    extra = None
     if which == "sac":
         fn, cfg, env_id, thr = sac.train_sac, sac.SACConfig.pendulum(), "Pendulum-v1", -200.0
+
+        def extra(result):  # lecture 07's temperature claim: the entropy estimate against its target
+            import numpy as np
+
+            entropy, target = np.array(result.learner.entropy), result.learner.target_entropy
+            return {
+                "start_gap": float(entropy[:100].mean() - target),
+                "end_gap": float(entropy[-500:].mean() - target),
+            }
+
     elif which == "td3":
         fn, cfg, env_id, thr = td3.train_td3, td3.TD3Config.pendulum(), "Pendulum-v1", -200.0
     else:
@@ -203,7 +224,7 @@ def l08_apex(seed: int) -> tuple[bool, dict]:
     cfg = apex.ApexConfig(total_steps=60_000, n_actors=4)
 
     def train(callback):
-        apex.train_apex(
+        return apex.train_apex(
             "CartPole-v1", cfg, seed=seed, backend=Backend.local(), callback=callback, callback_every=2500
         )
 
@@ -218,13 +239,80 @@ def l08_impala(seed: int) -> tuple[bool, dict]:
     cfg = impala.ImpalaConfig(total_steps=100_000, n_actors=4)
 
     def train(callback):
-        impala.train_impala(
+        return impala.train_impala(
             "CartPole-v1", cfg, seed=seed, backend=Backend.local(), callback=callback, callback_every=5000
         )
 
     from rlcourse.blocks.policies import greedy_policy
 
     return _harness_run("CartPole-v1", 475.0, 20, train, greedy_policy)
+
+
+# --- shipped checkpoints: evaluated, not retrained; the seed picks the evaluation's randomness ----
+
+
+def _c4_checkpoint():
+    from importlib.resources import files
+
+    from rlcourse.algos import alphazero as az
+
+    return az.load_checkpoint(files("rlcourse") / "checkpoints" / "connect_four.pt")
+
+
+def l09_c4_uct(seed: int) -> tuple[bool, dict]:
+    """Lecture 09: the Connect Four checkpoint with proofs against pure UCT, 50 simulations each,
+    120 games with colours alternating; the seed is UCT's (the lecture's is 0)."""
+    import numpy as np
+
+    from rlcourse.algos import alphazero as az
+    from rlcourse.blocks.seeding import one_torch_thread
+
+    net, game, _ = _c4_checkpoint()
+    with one_torch_thread():
+        agent = az.search_policy(game, net, 50, prove=True)
+        results = az.play_games(game, agent, az.uct_policy(game, 50, np.random.default_rng(seed)), 120)
+    wins = int((results == 1).sum())
+    return wins >= 0.8 * len(results), {
+        "wins": wins,
+        "games": len(results),
+        "losses": int((results == -1).sum()),
+    }
+
+
+def l09_c4_endgame(seed: int) -> tuple[bool, dict]:
+    """Lecture 09: the checkpoint with proofs at 800 simulations plays a solver-verified winning move
+    in at least 90% of 200 positions (11-16 empty cells); the seed draws the positions (the lecture's is 1)."""
+    import numpy as np
+
+    from rlcourse.algos import alphazero as az
+    from rlcourse.algos.game_solvers import ConnectFourSolver, winning_positions
+    from rlcourse.blocks.seeding import one_torch_thread
+
+    net, game, _ = _c4_checkpoint()
+    tests = winning_positions(ConnectFourSolver(), 200, np.random.default_rng(seed))
+    with one_torch_thread():
+        moves = az.search_policy(game, net, 800, prove=True)([s for s, _ in tests])
+    hits = int(sum(a in w for a, (_, w) in zip(moves, tests, strict=True)))
+    return hits >= 0.9 * len(tests), {"hits": hits, "positions": len(tests)}
+
+
+def l10_arm(seed: int) -> tuple[bool, dict]:
+    """Lecture 10: the planar-arm SAC checkpoint, greedy, on 100 randomised episodes drawn from
+    ``seed`` (the lecture's own 20 are drawn from 31337); success: within 2 cm at the last step."""
+    import json
+
+    from rlcourse.algos import planar_arm_sac
+
+    meta = json.loads(planar_arm_sac.CHECKPOINT.with_suffix(".json").read_text())
+    res = planar_arm_sac.evaluate_actor(
+        planar_arm_sac.load_actor(), n_episodes=100, seed=seed, env_id=meta["env_id"]
+    )
+    n = int(res.success.sum())
+    return n >= 80, {
+        "successes": n,
+        "episodes": len(res.success),
+        "worst_cm": float(100 * res.final_distance.max()),
+    }
 
 
 SWEEPS: dict[str, tuple[Callable[[int], tuple[bool, dict]], str]] = {
@@ -244,6 +332,15 @@ SWEEPS: dict[str, tuple[Callable[[int], tuple[bool, dict]], str]] = {
     "l08_apex": (l08_apex, "Ape-X solves CartPole-v1 within 60k env steps"),
     "l08_impala": (l08_impala, "IMPALA solves CartPole-v1 within 100k env steps"),
     "l09_ttt": (l09_ttt, "the trained tic-tac-toe agent loses no line against the perfect solver"),
+    "l09_c4_uct": (
+        l09_c4_uct,
+        "the Connect Four checkpoint (with proofs) wins >= 80% of 120 games against UCT",
+    ),
+    "l09_c4_endgame": (
+        l09_c4_endgame,
+        "the checkpoint at 800 simulations finds a winning move in >= 90% of 200",
+    ),
+    "l10_arm": (l10_arm, "the planar-arm checkpoint ends within 2 cm in >= 80 of 100 randomised episodes"),
 }
 
 
@@ -302,8 +399,32 @@ def _load(name: str) -> dict:
     }
 
 
+def _fingerprint(name: str) -> str:
+    """A hash of the experiment's source and of the module's helpers it calls, directly or not:
+    runs of an edited experiment are not mixed with old ones."""
+    import hashlib
+    import inspect
+
+    helpers = {k: v for k, v in globals().items() if k.startswith("_") and inspect.isfunction(v)}
+    todo, seen = [SWEEPS[name][0]], []
+    while todo:
+        fn = todo.pop()
+        if fn in seen:
+            continue
+        seen.append(fn)
+        src = inspect.getsource(fn)
+        todo.extend(h for k, h in helpers.items() if f"{k}(" in src)
+    text = "".join(inspect.getsource(f) for f in seen)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def run(name: str, seeds: list[int], cpus: list[str], jobs: int) -> None:
     data = _load(name)
+    if data["runs"] and data.get("experiment") != _fingerprint(name):
+        sys.exit(
+            f"{name}: the experiment's code changed since its runs were made; delete {OUT / name}.json to redo them"
+        )
+    data["experiment"] = _fingerprint(name)
     data["machine"] = _machine()
     done = {(r["cpu"], r["seed"]) for r in data["runs"]}
     todo = [(s, c) for s in seeds for c in cpus if (c, s) not in done]

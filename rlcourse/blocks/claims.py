@@ -155,8 +155,27 @@ class Sweep:
         return success_lower_bound(self.successes, self.trials)
 
     def k_of_n(self, n: int) -> int:
-        """The k-of-n threshold for ``n`` runs that this sweep supports."""
-        return k_of_n(n, self.p_lo)
+        """The k-of-n threshold for ``n`` runs that this sweep supports.
+
+        Raises ``ValueError`` where the sweep supports no k >= 1: an assert of "0 of n" could
+        not fail, so the claim needs a larger sweep, more runs, or another form.
+        """
+        k = k_of_n(n, self.p_lo)
+        if k < 1:
+            raise ValueError(
+                f"sweep {self.name} ({self.successes}/{self.trials} successes, p >= {self.p_lo:.3f}) supports "
+                f"no k-of-{n} claim at {PASS_TARGET:.1%}: extend the sweep or run more seeds"
+            )
+        return k
+
+    def pooled_lower_bound(self, successes: str = "successes", trials: str = "trials") -> float:
+        """For a sweep whose runs each count many trials (episodes of one checkpoint, say): the
+        lower confidence bound on one trial's success probability, from the trials of every run
+        pooled per CPU arithmetic, and the smallest over the arithmetics."""
+        return min(
+            success_lower_bound(int(sum(self.metric(successes, c))), int(sum(self.metric(trials, c))))
+            for c in self.cpus
+        )
 
     def metric(self, key: str, cpu: str | None = None) -> list[float]:
         """One measure over the sweep's runs (those of one CPU arithmetic, if given)."""
