@@ -71,27 +71,43 @@ def test_missing_sweep_is_a_clear_error():
         claims.Sweep.load("no_such_sweep")
 
 
-@pytest.mark.parametrize("cpu", ["avx2", "default"])
-def test_emulated_arithmetic_changes_torch_kernels_and_sums(cpu):
-    """The variables are honoured: torch reports the capability, and a float sum changes."""
-    code = (
-        "import torch; torch.manual_seed(0); x = torch.randn(100_003);"
-        "print(torch.backends.cpu.get_cpu_capability(), repr(float(x.sum())), repr(float(torch.tanh(x).sum())))"
-    )
+TRAIN_A_LITTLE = """
+import torch
+torch.manual_seed(0)
+net = torch.nn.Sequential(torch.nn.Linear(18, 128), torch.nn.ReLU(), torch.nn.Linear(128, 10))
+opt = torch.optim.Adam(net.parameters(), lr=2e-3)
+x, y = torch.randn(256, 18), torch.randn(256, 10)
+for _ in range(100):
+    loss = ((net(x) - y) ** 2).mean()
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+print(torch.backends.cpu.get_cpu_capability(), repr(float(loss.detach())))
+"""
+
+
+def _train_a_little(cpu: str) -> tuple[str, str]:
     env = {k: v for k, v in os.environ.items() if k not in claims.ARITHMETIC_VARIABLES}
-    native = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    other = subprocess.run(
-        [sys.executable, "-c", code],
+    out = subprocess.run(
+        [sys.executable, "-c", TRAIN_A_LITTLE],
         env={**env, **claims.CPU_ARITHMETIC[cpu]},
         capture_output=True,
         text=True,
         check=True,
     )
-    cap_native, *sums_native = native.stdout.split()
-    cap_other, *sums_other = other.stdout.split()
-    assert cap_other.lower() == cpu
-    if cap_native.lower() != cpu:
-        assert sums_native != sums_other, "another CPU's kernels should round at least one sum differently"
+    capability, loss = out.stdout.split()
+    return capability.lower(), loss
+
+
+def test_emulated_arithmetics_are_honoured():
+    """torch reports the emulated capability, and the non-vectorised kernels take a short training
+    run elsewhere than the native ones: the trajectories a claim must survive. (AVX2 and AVX-512
+    kernels may agree on a small run; they disagree on some of the lectures' longer ones.)"""
+    native, native_loss = _train_a_little("native")
+    avx2, _ = _train_a_little("avx2")
+    default, default_loss = _train_a_little("default")
+    assert avx2 == "avx2" and default == "default"
+    assert native != "default" and native_loss != default_loss
 
 
 def _notebook_sweep_names() -> set[str]:
@@ -122,3 +138,10 @@ def test_sweep_files_are_well_formed(path):
         assert r["cpu"] in claims.CPU_ARITHMETIC and isinstance(r["passed"], bool)
         assert (r["cpu"], r["seed"]) not in seen, "a run is in the file twice"
         seen.add((r["cpu"], r["seed"]))
+
+
+@pytest.mark.parametrize("p", [0.3, 0.819, 0.883, 0.95, 0.999])
+def test_attempts_needed_is_the_fewest_seeds_that_meet_the_target(p):
+    m = claims.attempts_needed(p)
+    assert 1 - (1 - p) ** m >= claims.PASS_TARGET
+    assert m == 1 or 1 - (1 - p) ** (m - 1) < claims.PASS_TARGET

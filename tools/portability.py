@@ -34,11 +34,13 @@ CAPSTONE_TEST = "tests/test_course_solutions_grade.py"
 
 
 def other_arithmetic() -> str:
-    """A non-native arithmetic for this CPU: avx2 where torch would use AVX-512, else default."""
+    """The arithmetic ``make test`` runs the notebooks and capstones under: torch's non-vectorised
+    kernels. On an AVX-512 machine the AVX2 kernels often round exactly as the native ones (a short
+    training run ends bit for bit the same here), so "default" is the one that surely takes every
+    training run onto another trajectory; where it is the native arithmetic, AVX2 is the other one."""
     import torch
 
-    native = torch.backends.cpu.get_cpu_capability().lower()
-    return "avx2" if native.startswith("avx512") else "default"
+    return "avx2" if torch.backends.cpu.get_cpu_capability().lower() == "default" else "default"
 
 
 def _pytest(cpu: str, targets: list[str], jobs: int, nbval: bool) -> dict[str, list[float]]:

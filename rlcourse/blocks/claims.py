@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from typing import Any
@@ -40,6 +41,10 @@ PASS_TARGET = 0.999
 
 #: Confidence of the lower bound on one run's success probability taken from a sweep.
 SWEEP_CONFIDENCE = 0.95
+
+#: A one-run claim "measure <= bound" (or >=) is asserted only where every run of its sweep met the
+#: bound with this factor to spare: the run in the notebook is one more draw from the same spread.
+MARGIN = 1.5
 
 #: Emulated CPUs. "native" leaves every library to choose; "avx2" is the arithmetic of most
 #: AMD and older Intel laptops; "default" is torch's non-vectorised kernels (with MKL and
@@ -111,6 +116,25 @@ def k_of_n(n: int, p: float, target: float = PASS_TARGET) -> int:
     return max((k for k in range(n + 1) if pass_probability(k, n, p) >= target), default=0)
 
 
+def attempts_needed(p: float, target: float = PASS_TARGET) -> int:
+    """How many seeds a "first success among up to m seeds" check must allow, so that runs
+    that each succeed with probability ``p`` pass it with probability >= ``target``.
+
+    A capstone trains with a student's functions: a correct answer must pass on any machine,
+    and a wrong one (which never learns) fails every seed.
+
+    >>> attempts_needed(0.9)
+    3
+    >>> attempts_needed(1.0)
+    1
+    """
+    if not 0.0 < p <= 1.0:
+        raise ValueError(f"p must be in (0, 1]; got {p}")
+    if p == 1.0:
+        return 1
+    return max(1, math.ceil(math.log(1 - target) / math.log(1 - p) - 1e-12))
+
+
 @dataclass(frozen=True)
 class Sweep:
     """A committed sweep: one claim's runs over seeds and CPU arithmetics.
@@ -136,6 +160,16 @@ class Sweep:
             raise FileNotFoundError(f"no committed sweep named {name!r} (looked for {path})")
         data = json.loads(path.read_text())
         return cls(name=name, claim=data["claim"], runs=tuple(data["runs"]), machine=data["machine"])
+
+    def where(self, passed: Callable[[dict[str, Any]], bool], claim: str) -> Sweep:
+        """The same runs judged by another claim: ``passed`` maps a run's measures to success.
+
+        >>> s = Sweep("x", "solves", ({"seed": 0, "cpu": "native", "passed": True, "metrics": {"gap": 0.7}},), "m")
+        >>> s.where(lambda m: m["gap"] < 0.5, "ends within 0.5").successes
+        0
+        """
+        runs = tuple({**r, "passed": bool(passed(r["metrics"]))} for r in self.runs)
+        return Sweep(name=self.name, claim=claim, runs=runs, machine=self.machine)
 
     @property
     def trials(self) -> int:
@@ -168,6 +202,12 @@ class Sweep:
             )
         return k
 
+    def attempts(self) -> int:
+        """Seeds a first-success check needs (:func:`attempts_needed` at this sweep's bound)."""
+        if self.successes == 0:
+            raise ValueError(f"sweep {self.name}: no run succeeded, so no number of attempts is enough")
+        return attempts_needed(self.p_lo)
+
     def pooled_lower_bound(self, successes: str = "successes", trials: str = "trials") -> float:
         """For a sweep whose runs each count many trials (episodes of one checkpoint, say): the
         lower confidence bound on one trial's success probability, from the trials of every run
@@ -176,6 +216,22 @@ class Sweep:
             success_lower_bound(int(sum(self.metric(successes, c))), int(sum(self.metric(trials, c))))
             for c in self.cpus
         )
+
+    def margin(self, key: str, bound: float, larger_is_better: bool = False) -> float:
+        """The factor by which the sweep's worst run met ``bound`` on measure ``key``.
+
+        Raises ``ValueError`` unless every run succeeded and the factor is at least
+        :data:`MARGIN`: a one-run assert of the bound then has the sweep behind it.
+        """
+        values = self.metric(key)
+        worst = min(values) if larger_is_better else max(values)
+        factor = (worst / bound) if larger_is_better else (bound / worst if worst > 0 else math.inf)
+        if self.successes < self.trials or factor < MARGIN:
+            raise ValueError(
+                f"sweep {self.name}: {self.successes}/{self.trials} runs succeeded, worst {key} {worst:g} against the "
+                f"bound {bound:g} (factor {factor:.2f}, {MARGIN} needed): no margin for a one-run claim"
+            )
+        return factor
 
     def metric(self, key: str, cpu: str | None = None) -> list[float]:
         """One measure over the sweep's runs (those of one CPU arithmetic, if given)."""
