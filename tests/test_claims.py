@@ -145,3 +145,19 @@ def test_attempts_needed_is_the_fewest_seeds_that_meet_the_target(p):
     m = claims.attempts_needed(p)
     assert 1 - (1 - p) ** m >= claims.PASS_TARGET
     assert m == 1 or 1 - (1 - p) ** (m - 1) < claims.PASS_TARGET
+
+
+def test_runs_that_two_arithmetics_round_alike_count_once():
+    run = {"seed": 0, "passed": True, "metrics": {"solved_step": 4000, "train_s": 3.0}}
+    other = {"seed": 0, "passed": True, "metrics": {"solved_step": 9000, "train_s": 3.0}}
+    sweep = claims.Sweep(
+        "x",
+        "solves",
+        (
+            {**run, "cpu": "native"},
+            {**run, "cpu": "avx2", "metrics": {"solved_step": 4000, "train_s": 5.0}},  # the same trajectory
+            {**other, "cpu": "default"},
+        ),
+        "m",
+    )
+    assert sweep.trials == 2 and sweep.successes == 2

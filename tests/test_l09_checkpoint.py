@@ -50,11 +50,11 @@ def test_checkpoint_beats_uct_with_equal_simulations(loaded):
 def test_checkpoint_finds_the_winning_move_near_the_end(loaded):
     # The lecture's claim, on 200 other positions than the lecture's (rng 2, not 1) and than the
     # sweep's (rng 3-5): with proofs and AlphaZero's 800 simulations the agent plays a winning move
-    # in at least the sweep's k of 200 (and the sweep supports the course's 90%).
+    # in at least 90% and at least the sweep's k of 200.
     net, game, _ = loaded
     tests = winning_positions(ConnectFourSolver(), 200, np.random.default_rng(2))
     with one_torch_thread():
         moves = az.search_policy(game, net, 800, prove=True)([s for s, _ in tests])
     hits = sum(a in w for a, (_, w) in zip(moves, tests, strict=True))
     k = k_of_n(len(tests), Sweep.load("l09_c4_endgame").pooled_lower_bound("hits", "positions"))
-    assert hits >= k, (hits, k)
+    assert hits >= 0.9 * len(tests) and hits >= k, (hits, k)

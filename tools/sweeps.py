@@ -80,6 +80,8 @@ def _harness_run(
     metrics = {
         "solved_step": harness.solved_step or -1,
         "best": float(max(harness.returns)),
+        "steps": [int(x) for x in harness.steps],  # the whole evaluation curve, for other thresholds
+        "returns": [round(float(x), 1) for x in harness.returns],
         "train_s": round(time.perf_counter() - t0, 1),
     }
     return harness.solved, {**metrics, **(extra(result) if extra else {})}

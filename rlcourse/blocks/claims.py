@@ -172,12 +172,32 @@ class Sweep:
         return Sweep(name=self.name, claim=claim, runs=runs, machine=self.machine)
 
     @property
+    def distinct_runs(self) -> tuple[dict[str, Any], ...]:
+        """The runs, counting once the runs of one seed whose measures are all equal (timings aside).
+
+        Two CPU arithmetics can round a whole run identically (AVX2 and AVX-512 kernels often
+        agree): such runs are one trajectory, not independent trials, and the binomial bound
+        must not count them twice.
+        """
+        seen, out = set(), []
+        for r in self.runs:
+            key = (
+                r["seed"],
+                json.dumps({k: v for k, v in r["metrics"].items() if not k.endswith("_s")}, sort_keys=True),
+            )
+            if key not in seen:
+                seen.add(key)
+                out.append(r)
+        return tuple(out)
+
+    @property
     def trials(self) -> int:
-        return len(self.runs)
+        """Independent runs: :attr:`distinct_runs`."""
+        return len(self.distinct_runs)
 
     @property
     def successes(self) -> int:
-        return sum(bool(r["passed"]) for r in self.runs)
+        return sum(bool(r["passed"]) for r in self.distinct_runs)
 
     @property
     def cpus(self) -> tuple[str, ...]:
@@ -244,7 +264,7 @@ class Sweep:
             for c in self.cpus
         )
         line = (
-            f"sweep {self.name}: {self.successes}/{self.trials} runs succeeded ({by_cpu}); "
+            f"sweep {self.name}: {self.successes}/{self.trials} distinct runs succeeded ({by_cpu}); "
             f"one run succeeds with p >= {self.p_lo:.3f} ({SWEEP_CONFIDENCE:.0%} confidence)"
         )
         if n is not None:
