@@ -14,11 +14,26 @@ def pytest_runtest_logreport(report):
         _notebook_seconds[path] += report.duration
 
 
+def _machine() -> str:
+    """The CPU and the arithmetic the notebooks ran with: a time means something only beside them."""
+    import os
+    import platform
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    arithmetic = os.environ.get("ATEN_CPU_CAPABILITY", "native")
+    return f"{cpu}, {os.cpu_count()} cores, torch kernels: {arithmetic}"
+
+
 def pytest_terminal_summary(terminalreporter):
     if not _notebook_seconds:
         return
     tr = terminalreporter
-    tr.section("notebook execution times")
+    tr.section(f"notebook execution times on {_machine()}")
     for path, seconds in sorted(_notebook_seconds.items(), key=lambda kv: -kv[1]):
         flag = "  OVER BUDGET" if seconds > NOTEBOOK_BUDGET_S else ""
         tr.write_line(f"{seconds:7.1f} s  {path}{flag}")

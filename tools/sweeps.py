@@ -485,6 +485,36 @@ def show(name: str, n: int | None) -> None:
         print(f"  {k}: min {min(vals):.4g}, median {sorted(vals)[len(vals) // 2]:.4g}, max {max(vals):.4g}")
 
 
+def table() -> str:
+    """Every committed sweep, one row each, as the README shows them."""
+    from rlcourse.blocks.claims import Sweep, attempts_needed, k_of_n
+
+    rows = [
+        "| sweep | one run succeeds when | runs (native / avx2 / default) | distinct runs succeeded | p >= | k of 5 | seeds a capstone tries | measure: min-max |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for path in sorted(OUT.glob("*.json")):
+        sw = Sweep.load(path.stem)
+        per_cpu = " / ".join(str(sum(r["cpu"] == c for r in sw.runs)) for c in SWEEP_CPUS)
+        key = next(
+            (
+                k
+                for k in ("solved_step", "lost_lines", "wins", "hits", "successes", "ratio", "greedy")
+                if k in sw.runs[0]["metrics"]
+            ),
+            None,
+        )
+        vals = [v for v in sw.metric(key) if v >= 0] if key else []
+        span = f"{key}: {min(vals):g}-{max(vals):g}" if vals else ""
+        p = sw.p_lo
+        k = k_of_n(5, p) if p > 0 else 0
+        rows.append(
+            f"| `{sw.name}` | {sw.claim} | {per_cpu} | {sw.successes}/{sw.trials} | {p:.3f} | {k or '-'} | "
+            f"{attempts_needed(p) if p > 0 else '-'} | {span} |"
+        )
+    return "\n".join(rows)
+
+
 SWEEP_CPUS = ("native", "avx2", "default")
 
 
@@ -492,6 +522,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
     sub.add_parser("list")
+    sub.add_parser("table")
     r = sub.add_parser("run")
     r.add_argument("name", choices=sorted(SWEEPS))
     r.add_argument("--seeds", default="0-9")
@@ -507,6 +538,8 @@ def main() -> None:
     if args.cmd == "list":
         for k, (_, claim) in SWEEPS.items():
             print(f"{k:20s} {claim}")
+    elif args.cmd == "table":
+        print(table())
     elif args.cmd == "run":
         run(args.name, _parse_seeds(args.seeds), args.cpus.split(","), args.jobs)
     elif args.cmd == "show":
