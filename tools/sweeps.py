@@ -33,33 +33,34 @@ OUT = ROOT / "rlcourse" / "sweeps"
 
 
 def l09_ttt(seed: int) -> tuple[bool, dict]:
-    """Lecture 09: AlphaZero trained on tic-tac-toe as the notebook trains it, then played
-    against the perfect solver over every optimal line (and against a random player)."""
+    """Lecture 09: AlphaZero trained on tic-tac-toe with the lecture's settings (``TTT_CONFIG``), then
+    played against the perfect solver over every optimal line and against a random player (exact
+    probabilities). Success is the lecture's whole claim: no solver line lost, no loss to random
+    play, and >= 95% wins against it as first player."""
+    import dataclasses
+
     from rlcourse.algos import alphazero as az
     from rlcourse.algos.game_solvers import TicTacToeSolver
     from rlcourse.blocks.seeding import one_torch_thread
     from rlcourse.envs.games import TicTacToe
 
     ttt, solver = TicTacToe(), TicTacToeSolver()
-    cfg = az.AlphaZeroConfig(n_iters=15, games_per_iter=64, n_sims=32, temp_moves=4, seed=seed)
+    cfg = dataclasses.replace(az.TTT_CONFIG, seed=seed)
     with one_torch_thread():
         net, _ = az.train(ttt, cfg)
-        agent = az.search_policy(ttt, net, n_sims=32)
+        agent = az.search_policy(ttt, net, n_sims=cfg.n_sims)
         first = az.outcomes_vs_solver(ttt, solver, agent, agent_first=True)
         second = az.outcomes_vs_solver(ttt, solver, agent, agent_first=False)
         rnd_first = az.outcome_probabilities_vs_random(ttt, agent, agent_first=True)
         rnd_second = az.outcome_probabilities_vs_random(ttt, agent, agent_first=False)
-    lines = sum(first.values()) + sum(second.values())
     lost = first[-1.0] + second[-1.0]
     metrics = {
         "lost_lines": lost,
-        "lines": lines,
-        "lost_first": first[-1.0],
-        "lost_second": second[-1.0],
+        "lines": sum(first.values()) + sum(second.values()),
         "random_first_win": rnd_first[1.0],
         "random_loss": max(rnd_first[-1.0], rnd_second[-1.0]),
     }
-    return lost == 0, metrics
+    return lost == 0 and metrics["random_loss"] < 1e-12 and rnd_first[1.0] >= 0.95, metrics
 
 
 def _harness_run(
@@ -359,7 +360,10 @@ SWEEPS: dict[str, tuple[Callable[[int], tuple[bool, dict]], str]] = {
     "l07_sac_ip": (l07_sac_ip, "SAC reaches 900 on InvertedPendulum-v5 within 20k env steps"),
     "l08_apex": (l08_apex, "Ape-X solves CartPole-v1 within 60k env steps"),
     "l08_impala": (l08_impala, "IMPALA solves CartPole-v1 within 100k env steps"),
-    "l09_ttt": (l09_ttt, "the trained tic-tac-toe agent loses no line against the perfect solver"),
+    "l09_ttt": (
+        l09_ttt,
+        "the tic-tac-toe agent loses no solver line, never loses to random play, wins >= 95% of it first",
+    ),
     "l09_c4_uct": (
         l09_c4_uct,
         "the Connect Four checkpoint (with proofs) wins >= 80% of 120 games against UCT",

@@ -101,6 +101,14 @@ class AlphaZeroConfig:
         return MCTSConfig(self.n_sims, self.c_init, self.c_base, self.dirichlet_alpha, eps)
 
 
+TTT_CONFIG = AlphaZeroConfig(n_iters=15, games_per_iter=64, n_sims=32, temp_moves=6, root_eps=0.5)
+"""Lecture 09's tic-tac-toe run (its notebook, its capstone and ``tools/sweeps.py l09_ttt``; set the
+seed with ``dataclasses.replace``). With AlphaZero's ``eps = 0.25`` and 4 moves at temperature 1,
+some seeds lost a line to the solver, as second player: self-play rarely reached the positions a
+perfect opponent can steer into. 6 moves at temperature 1 and ``eps = 0.5`` of root noise widen the
+openings that self-play explores."""
+
+
 # ----------------------------------------------------------------------------- replay
 
 
