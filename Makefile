@@ -108,7 +108,8 @@ unit: setup
 		--ignore=tests/test_course_solutions_grade.py
 
 # Every notebook of the three folders, executed cell by cell in the course kernel, and the
-# test that grades each solution notebook (the capstones): under a CPU arithmetic other than
+# test that grades each solution notebook (the capstones), and the unit tests that train an agent
+# (they run natively in `unit` too): under a CPU arithmetic other than
 # this machine's (torch's non-vectorised kernels, with MKL and oneDNN limited to SSE4; see
 # tools/portability.py), so that every learning claim is checked on trajectories this CPU would
 # not take by itself.
@@ -118,7 +119,8 @@ notebooks: setup
 	@echo "notebooks and capstones under: $(ARITHMETIC)"
 	env $(ARITHMETIC) $(PY) -m pytest -p no:cacheprovider -n $(JOBS) --dist loadfile --nbval-lax \
 		--nbval-kernel-name $(KERNEL) --nbval-cell-timeout 600 \
-		-o testpaths= notebooks solutions exercises tests/test_course_solutions_grade.py
+		-o testpaths= notebooks solutions exercises tests/test_course_solutions_grade.py \
+		$$($(PY) tools/portability.py --learning-tests)
 
 # Every notebook of notebooks/ and solutions/ and the capstone tests under each emulated CPU
 # arithmetic (native, avx2, default); prints the table and writes benchmarks/results/portability.md.

@@ -4,8 +4,9 @@ A lecture's learning claims must hold on a student's laptop, whose CPU makes tor
 oneDNN pick other kernels than this machine's. This tool runs, for each arithmetic of
 ``rlcourse.blocks.claims.CPU_ARITHMETIC`` (native, avx2, default), every notebook of
 ``notebooks/`` and ``solutions/`` cell by cell (nbval, as ``make test`` does) and the test
-that grades each solution notebook (its capstone included), then prints one row a
-(notebook, arithmetic): passed or failed cells, and seconds.
+that grades each solution notebook (its capstone included) and the unit tests that train an
+agent (``LEARNING_TESTS``), then prints one row a (notebook or test, arithmetic): passed or
+failed cells, and seconds.
 
     python tools/portability.py                       # all three, writes benchmarks/results/portability.md
     python tools/portability.py --cpus avx2 --jobs 2  # one arithmetic
@@ -31,6 +32,22 @@ sys.path.insert(0, str(ROOT))
 from rlcourse.blocks.claims import ARITHMETIC_VARIABLES, CPU_ARITHMETIC  # noqa: E402
 
 CAPSTONE_TEST = "tests/test_course_solutions_grade.py"
+
+#: The unit tests that train an agent or judge a trained one ("does it learn"): they run under each
+#: arithmetic too (``make test`` runs them natively and under the other arithmetic).
+LEARNING_TESTS = [
+    "tests/test_l01_linear_sarsa.py::test_sarsa_learns_mountain_car",
+    "tests/test_l02_online_q_network.py",
+    "tests/test_l03_dqn_learning.py",
+    "tests/test_l04_reinforce.py::test_reinforce_with_baseline_learns_cartpole_quickly",
+    "tests/test_l05_actor_critic.py::test_a2c_learns_cartpole",
+    "tests/test_l05_actor_critic.py::test_one_step_actor_critic_learns_a_little",
+    "tests/test_l06_ppo.py::test_ppo_learns_cartpole",
+    "tests/test_l06_trpo.py::test_trpo_learns_cartpole",
+    "tests/test_l07_learning.py",
+    "tests/test_l09_checkpoint.py",
+    "tests/test_l10_policy.py::test_shipped_checkpoint_has_learned",
+]
 
 
 def other_arithmetic() -> str:
@@ -61,7 +78,7 @@ def _pytest(cpu: str, targets: list[str], jobs: int, nbval: bool) -> dict[str, l
             if nbval:
                 key = case.get("classname", "").replace(".", "/", 1)  # "notebooks.03_dqn.ipynb"
             else:
-                key = f"{CAPSTONE_TEST}[{case.get('name', '').split('[')[-1].rstrip(']')}]"
+                key = case.get("classname", "").replace(".", "/") + ".py::" + case.get("name", "")
             bad = any(child.tag in ("failure", "error") for child in case)
             if any(child.tag == "skipped" for child in case):
                 continue
@@ -76,9 +93,13 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "portability.md")
     ap.add_argument("--other", action="store_true", help="print a non-native arithmetic's variables and exit")
+    ap.add_argument("--learning-tests", action="store_true", help="print the learning tests' ids and exit")
     args = ap.parse_args()
     if args.other:
         print(" ".join(f"{k}={v}" for k, v in CPU_ARITHMETIC[other_arithmetic()].items()))
+        return
+    if args.learning_tests:
+        print(" ".join(LEARNING_TESTS))
         return
     cpus = args.cpus.split(",")
     unknown = set(cpus) - set(CPU_ARITHMETIC)
@@ -92,7 +113,7 @@ def main() -> None:
     for cpu in cpus:
         for key, row in _pytest(cpu, notebooks, args.jobs, nbval=True).items():
             table[key, cpu] = row
-        for key, row in _pytest(cpu, [CAPSTONE_TEST], args.jobs, nbval=False).items():
+        for key, row in _pytest(cpu, [CAPSTONE_TEST, *LEARNING_TESTS], args.jobs, nbval=False).items():
             table[key, cpu] = row
     import torch
 
