@@ -109,10 +109,9 @@ unit: setup
 
 # Every notebook of the three folders, executed cell by cell in the course kernel, and the
 # test that grades each solution notebook (the capstones), and the unit tests that train an agent
-# (they run natively in `unit` too): under a CPU arithmetic other than
-# this machine's (torch's non-vectorised kernels, with MKL and oneDNN limited to SSE4; see
-# tools/portability.py), so that every learning claim is checked on trajectories this CPU would
-# not take by itself.
+# (they run natively in `unit` too): under a CPU arithmetic other than this machine's (AVX2
+# kernels on an AVX-512 CPU, torch's non-vectorised ones elsewhere; tools/portability.py), so that
+# every learning claim is checked on trajectories this CPU would not take by itself.
 # `make notebooks ARITHMETIC=` runs them natively.
 ARITHMETIC ?= $$($(PY) tools/portability.py --other)
 notebooks: setup

@@ -51,13 +51,11 @@ LEARNING_TESTS = [
 
 
 def other_arithmetic() -> str:
-    """The arithmetic ``make test`` runs the notebooks and capstones under: torch's non-vectorised
-    kernels. On an AVX-512 machine the AVX2 kernels often round exactly as the native ones (a short
-    training run ends bit for bit the same here), so "default" is the one that surely takes every
-    training run onto another trajectory; where it is the native arithmetic, AVX2 is the other one."""
+    """The arithmetic ``make test`` runs the notebooks and capstones under: AVX2 kernels where torch
+    would use AVX-512 ones, else torch's non-vectorised kernels (``make portability`` runs all three)."""
     import torch
 
-    return "avx2" if torch.backends.cpu.get_cpu_capability().lower() == "default" else "default"
+    return "avx2" if torch.backends.cpu.get_cpu_capability().lower().startswith("avx512") else "default"
 
 
 def _pytest(cpu: str, targets: list[str], jobs: int, nbval: bool) -> dict[str, list[float]]:

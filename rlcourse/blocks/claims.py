@@ -253,9 +253,11 @@ class Sweep:
             )
         return factor
 
-    def metric(self, key: str, cpu: str | None = None) -> list[float]:
-        """One measure over the sweep's runs (those of one CPU arithmetic, if given)."""
-        return [float(r["metrics"][key]) for r in self.runs if cpu is None or r["cpu"] == cpu]
+    def metric(self, key: str, cpu: str | None = None, distinct: bool = False) -> list[float]:
+        """One measure over the sweep's runs (those of one CPU arithmetic, if given; the
+        :attr:`distinct_runs` only, if ``distinct``)."""
+        runs = self.distinct_runs if distinct else self.runs
+        return [float(r["metrics"][key]) for r in runs if cpu is None or r["cpu"] == cpu]
 
     def summary(self, n: int | None = None) -> str:
         """One line for a notebook: the sweep's count, the bound, and k of n if asked."""
