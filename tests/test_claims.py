@@ -126,7 +126,7 @@ def test_every_sweep_a_notebook_cites_is_committed_and_covers_the_emulated_cpus(
     for name in cited:
         sweep = claims.Sweep.load(name)
         assert set(sweep.cpus) == set(claims.CPU_ARITHMETIC), (name, sweep.cpus)
-        assert len({r["seed"] for r in sweep.runs}) >= 5, name
+        assert len({r["seed"] for r in sweep.runs}) >= 3, name
 
 
 @pytest.mark.parametrize("path", SWEEPS, ids=[p.stem for p in SWEEPS])

@@ -114,11 +114,6 @@ def l04_reinforce(seed: int) -> tuple[bool, dict]:
     return passed, {**metrics, "greedy_without": without["greedy"], "auc_without": without["auc"]}
 
 
-def l04_reinforce_boot(seed: int) -> tuple[bool, dict]:
-    """Lecture 04: the same, bootstrapping at the time limit."""
-    return _l04(seed, baseline=True, bootstrap_truncated=True)
-
-
 def l05_a2c(seed: int) -> tuple[bool, dict]:
     """Lecture 05: A2C on CartPole-v1, 100k env steps at most, evaluated every 5000."""
     from rlcourse.algos import a2c
@@ -350,7 +345,6 @@ SWEEPS: dict[str, tuple[Callable[[int], tuple[bool, dict]], str]] = {
         l04_reinforce,
         "REINFORCE with a baseline: greedy mean >= 475 over 20 episodes after training",
     ),
-    "l04_reinforce_boot": (l04_reinforce_boot, "the same, bootstrapping at the time limit"),
     "l05_a2c": (l05_a2c, "A2C solves CartPole-v1 within 100k env steps"),
     "l06_trpo": (l06_trpo, "TRPO solves CartPole-v1 within 100k env steps"),
     "l06_ppo": (l06_ppo, "PPO solves CartPole-v1 within 100k env steps"),
@@ -468,8 +462,9 @@ def run(name: str, seeds: list[int], cpus: list[str], jobs: int) -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         for r in pool.map(lambda sc: _run_one(name, *sc), todo):
-            data["runs"].append(r)
-            data["runs"].sort(key=lambda x: (list(SWEEP_CPUS).index(x["cpu"]), x["seed"]))
+            # merge with the file as it is now: another runner of the same sweep may have added runs
+            runs = {(x["cpu"], x["seed"]): x for x in _load(name)["runs"] + data["runs"] + [r]}
+            data["runs"] = sorted(runs.values(), key=lambda x: (list(SWEEP_CPUS).index(x["cpu"]), x["seed"]))
             (OUT / f"{name}.json").write_text(json.dumps(data, indent=1) + "\n")
             print(
                 f"  seed {r['seed']:3d} {r['cpu']:8s} passed={r['passed']!s:5s} {r['metrics']} {r['seconds']} s",
