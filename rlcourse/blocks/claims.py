@@ -171,6 +171,12 @@ class Sweep:
         runs = tuple({**r, "passed": bool(passed(r["metrics"]))} for r in self.runs)
         return Sweep(name=self.name, claim=claim, runs=runs, machine=self.machine)
 
+    def with_metric(self, key: str, fn: Callable[[dict[str, Any]], float]) -> Sweep:
+        """The same runs with one more measure, computed from each run's measures (a threshold
+        read off a recorded evaluation curve, say)."""
+        runs = tuple({**r, "metrics": {**r["metrics"], key: fn(r["metrics"])}} for r in self.runs)
+        return Sweep(name=self.name, claim=self.claim, runs=runs, machine=self.machine)
+
     @property
     def distinct_runs(self) -> tuple[dict[str, Any], ...]:
         """The runs, counting once the runs of one seed whose measures are all equal (timings aside).
