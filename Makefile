@@ -112,12 +112,14 @@ unit: setup
 # (they run natively in `unit` too): under a CPU arithmetic other than this machine's (AVX2
 # kernels on an AVX-512 CPU, torch's non-vectorised ones elsewhere; tools/portability.py), so that
 # every learning claim is checked on trajectories this CPU would not take by itself.
-# `make notebooks ARITHMETIC=` runs them natively.
+# `make notebooks ARITHMETIC=` runs them natively. The results go to test-output/notebooks.xml too
+# (`tools/portability.py --junit avx2=test-output/notebooks.xml` puts them in its table).
 ARITHMETIC ?= $$($(PY) tools/portability.py --other)
 notebooks: setup
 	@echo "notebooks and capstones under: $(ARITHMETIC)"
+	@mkdir -p test-output
 	env $(ARITHMETIC) $(PY) -m pytest -p no:cacheprovider -n $(JOBS) --dist loadfile --nbval-lax \
-		--nbval-kernel-name $(KERNEL) --nbval-cell-timeout 600 \
+		--nbval-kernel-name $(KERNEL) --nbval-cell-timeout 600 --junitxml=test-output/notebooks.xml \
 		-o testpaths= notebooks solutions exercises tests/test_course_solutions_grade.py \
 		$$($(PY) tools/portability.py --learning-tests)
 

@@ -58,6 +58,25 @@ def other_arithmetic() -> str:
     return "avx2" if torch.backends.cpu.get_cpu_capability().lower().startswith("avx512") else "default"
 
 
+def _rows(xml: Path) -> dict[str, list[float]]:
+    """Per notebook (nbval's cells) or per test: [passed, failed, seconds], from a JUnit file."""
+    rows: dict[str, list[float]] = defaultdict(lambda: [0, 0, 0.0])
+    for case in ET.parse(xml).iter("testcase"):
+        classname = case.get("classname", "")
+        if classname.endswith(".ipynb"):
+            key = classname.replace(".", "/", 1)  # "notebooks.03_dqn.ipynb"
+        elif classname.endswith("test_course_solutions_grade"):
+            key = classname.replace(".", "/") + ".py::" + case.get("name", "").split("[")[-1].rstrip("]")
+        else:
+            key = classname.replace(".", "/") + ".py (its learning tests)"
+        if any(child.tag == "skipped" for child in case):
+            continue
+        bad = any(child.tag in ("failure", "error") for child in case)
+        rows[key][1 if bad else 0] += 1
+        rows[key][2] += float(case.get("time", 0.0))
+    return dict(rows)
+
+
 def _pytest(cpu: str, targets: list[str], jobs: int, nbval: bool) -> dict[str, list[float]]:
     """Run pytest under one arithmetic; per file: [passed, failed, seconds]."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -71,18 +90,7 @@ def _pytest(cpu: str, targets: list[str], jobs: int, nbval: bool) -> dict[str, l
         for key in set(ARITHMETIC_VARIABLES) - set(CPU_ARITHMETIC[cpu]):
             env.pop(key, None)  # "native" means none of them set
         subprocess.run(cmd + targets, cwd=ROOT, env=env, check=False)
-        rows: dict[str, list[float]] = defaultdict(lambda: [0, 0, 0.0])
-        for case in ET.parse(xml).iter("testcase"):
-            if nbval:
-                key = case.get("classname", "").replace(".", "/", 1)  # "notebooks.03_dqn.ipynb"
-            else:
-                key = case.get("classname", "").replace(".", "/") + ".py::" + case.get("name", "")
-            bad = any(child.tag in ("failure", "error") for child in case)
-            if any(child.tag == "skipped" for child in case):
-                continue
-            rows[key][1 if bad else 0] += 1
-            rows[key][2] += float(case.get("time", 0.0))
-        return dict(rows)
+        return _rows(xml)
 
 
 def main() -> None:
@@ -92,6 +100,13 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "portability.md")
     ap.add_argument("--other", action="store_true", help="print a non-native arithmetic's variables and exit")
     ap.add_argument("--learning-tests", action="store_true", help="print the learning tests' ids and exit")
+    ap.add_argument(
+        "--junit",
+        action="append",
+        default=[],
+        metavar="ARITHMETIC=FILE",
+        help="add the results of a run made elsewhere (make test writes test-output/notebooks.xml)",
+    )
     args = ap.parse_args()
     if args.other:
         print(" ".join(f"{k}={v}" for k, v in CPU_ARITHMETIC[other_arithmetic()].items()))
@@ -113,16 +128,33 @@ def main() -> None:
             table[key, cpu] = row
         for key, row in _pytest(cpu, [CAPSTONE_TEST, *LEARNING_TESTS], args.jobs, nbval=False).items():
             table[key, cpu] = row
+    for item in args.junit:
+        cpu, _, path = item.partition("=")
+        if cpu not in CPU_ARITHMETIC or not Path(path).is_file():
+            sys.exit(f"--junit wants ARITHMETIC=FILE with an existing file; got {item!r}")
+        for key, row in _rows(Path(path)).items():
+            if not key.startswith("exercises/"):  # the table covers notebooks/, solutions/ and the tests
+                table[key, cpu] = row
+        cpus.append(cpu)
     import torch
 
     lines = [
-        "| notebook or test | arithmetic | pass | cells or tests (passed/all) | seconds |",
-        "|---|---|---|---|---|",
+        "| notebook or test | " + " | ".join(c for c in CPU_ARITHMETIC if c in cpus) + " |",
+        "|---|" + "---|" * len(set(cpus)),
     ]
-    for (key, cpu), (ok, bad, secs) in sorted(table.items(), key=lambda kv: (kv[0][0], cpus.index(kv[0][1]))):
-        lines.append(
-            f"| {key} | {cpu} | {'yes' if bad == 0 else 'NO'} | {int(ok)}/{int(ok + bad)} | {secs:.0f} |"
-        )
+    for key in sorted({k for k, _ in table}):
+        cells = []
+        for cpu in (c for c in CPU_ARITHMETIC if c in cpus):
+            if (key, cpu) not in table:
+                cells.append("-")
+                continue
+            ok, bad, secs = table[key, cpu]
+            cells.append(
+                f"pass, {secs:.0f} s"
+                if bad == 0
+                else f"**FAIL** ({int(bad)} of {int(ok + bad)}), {secs:.0f} s"
+            )
+        lines.append(f"| {key} | " + " | ".join(cells) + " |")
     failed = sorted({f"{k} ({c})" for (k, c), row in table.items() if row[1]})
     head = (
         f"Measured on {os.cpu_count()} cores, torch {torch.__version__}, native capability "
@@ -130,7 +162,7 @@ def main() -> None:
     )
     text = head + "\n\n" + "\n".join(lines) + "\n"
     print(text)
-    if args.cpus == ",".join(CPU_ARITHMETIC):
+    if set(cpus) == set(CPU_ARITHMETIC):
         args.out.write_text(text)
     if failed:
         sys.exit("failed: " + ", ".join(failed))
