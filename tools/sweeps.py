@@ -194,7 +194,7 @@ def _l07(seed: int, which: str) -> tuple[bool, dict]:
         fn, env_id, thr = sac.train_sac, "InvertedPendulum-v5", 900.0
         cfg = sac.SACConfig.pendulum(gamma=0.99, actor_lr=3e-3, critic_lr=3e-3, total_steps=20_000)
     return _harness_run(
-        env_id, thr, 10, lambda cb: fn(env_id, cfg, seed, callback=cb), lambda m: m.greedy_actions
+        env_id, thr, 10, lambda cb: fn(env_id, cfg, seed, callback=cb), lambda m: m.greedy_actions, extra
     )
 
 
