@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -90,6 +91,9 @@ def _pytest(cpu: str, targets: list[str], jobs: int, nbval: bool) -> dict[str, l
         for key in set(ARITHMETIC_VARIABLES) - set(CPU_ARITHMETIC[cpu]):
             env.pop(key, None)  # "native" means none of them set
         subprocess.run(cmd + targets, cwd=ROOT, env=env, check=False)
+        keep = ROOT / "test-output" / f"portability-{cpu}-{'notebooks' if nbval else 'tests'}.xml"
+        keep.parent.mkdir(exist_ok=True)
+        shutil.copy(xml, keep)  # so that a later run can merge it (--junit)
         return _rows(xml)
 
 
@@ -114,7 +118,7 @@ def main() -> None:
     if args.learning_tests:
         print(" ".join(LEARNING_TESTS))
         return
-    cpus = args.cpus.split(",")
+    cpus = [c for c in args.cpus.split(",") if c]  # --cpus "" with --junit: only merge
     unknown = set(cpus) - set(CPU_ARITHMETIC)
     if unknown:
         sys.exit(f"unknown arithmetic {sorted(unknown)}; choose from {sorted(CPU_ARITHMETIC)}")
