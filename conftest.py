@@ -17,16 +17,10 @@ def pytest_runtest_logreport(report):
 def _machine() -> str:
     """The CPU and the arithmetic the notebooks ran with: a time means something only beside them."""
     import os
-    import platform
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    except OSError:
-        pass
-    arithmetic = os.environ.get("ATEN_CPU_CAPABILITY", "native")
-    return f"{cpu}, {os.cpu_count()} cores, torch kernels: {arithmetic}"
+    from rlcourse.blocks.claims import cpu_name
+
+    return f"{cpu_name()}, {os.cpu_count()} cores, torch kernels: {os.environ.get('ATEN_CPU_CAPABILITY', 'native')}"
 
 
 def pytest_terminal_summary(terminalreporter):

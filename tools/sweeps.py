@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -378,17 +377,14 @@ SWEEPS: dict[str, tuple[Callable[[int], tuple[bool, dict]], str]] = {
 
 
 def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
     import torch
 
-    return f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__} (native capability {torch.backends.cpu.get_cpu_capability()})"
+    from rlcourse.blocks.claims import cpu_name
+
+    return (
+        f"{cpu_name()}, {os.cpu_count()} cores, torch {torch.__version__} "
+        f"(native capability {torch.backends.cpu.get_cpu_capability()})"
+    )
 
 
 def _parse_seeds(text: str) -> list[int]:

@@ -66,6 +66,21 @@ CPU_ARITHMETIC: dict[str, dict[str, str]] = {
 ARITHMETIC_VARIABLES: tuple[str, ...] = tuple(sorted({k for env in CPU_ARITHMETIC.values() for k in env}))
 
 
+def cpu_name() -> str:
+    """The CPU's model name (from ``/proc/cpuinfo`` where there is one): a sweep or a timing is
+    recorded with the machine it was measured on."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def pass_probability(k: int, n: int, p: float) -> float:
     """P(at least ``k`` of ``n`` independent runs succeed), each with probability ``p``.
 
