@@ -54,8 +54,12 @@ LEARNING_TESTS = [
 def other_arithmetic() -> str:
     """The arithmetic ``make test`` runs the notebooks and capstones under: AVX2 kernels where torch
     would use AVX-512 ones, else torch's non-vectorised kernels (``make portability`` runs all three)."""
+    import platform
+
     import torch
 
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return "default"  # Arm (Apple silicon, Graviton): the x86 capabilities do not apply
     return "avx2" if torch.backends.cpu.get_cpu_capability().lower().startswith("avx512") else "default"
 
 
